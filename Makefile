@@ -1,0 +1,38 @@
+# geoloss: `make book` builds the HTML book on the synthetic default; `make test` runs the tests.
+# Both create .venv and install the pinned requirements (and open3d's system libraries) first.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+PROFILE ?= book
+STAMP  := $(VENV)/.installed
+
+.PHONY: all install book test lint smoke clean distclean
+
+all: book
+
+$(STAMP): requirements.txt constraints.txt pyproject.toml scripts/system-deps.sh
+	@bash scripts/system-deps.sh
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q -r requirements.txt -c constraints.txt
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
+	@touch $@
+
+install: $(STAMP)
+
+## make book: execute every notebook at $(PROFILE) (papermill) and build book/_build/html
+book: install
+	$(BIN)/geoloss book --profile $(PROFILE)
+
+## make test: lint, unit tests, every notebook at the smoke profile, and a book build
+test: install
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/python -m pytest
+
+lint: install
+	$(BIN)/ruff check src tests benchmarks
+
+clean:
+	rm -rf book/_build book/chapters
+
+distclean: clean
+	rm -rf $(VENV) data/cache

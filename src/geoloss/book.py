@@ -1,0 +1,261 @@
+"""The notebook → book pipeline: profiles, papermill execution, the Jupyter Book build.
+
+* Chapters are the notebooks in ``notebooks/``; ``book/_toc.yml`` lists them as
+  ``chapters/<name>`` and fixes their order.
+* A **profile** (``book/params/<profile>.yaml``) gives each notebook its papermill parameters:
+  ``smoke`` (CI, seconds to minutes per notebook), ``book`` (a 2-core CPU machine, the default)
+  and ``paper`` (the thesis' settings, for a GPU and the real datasets). Every notebook also
+  receives ``profile``.
+* :func:`execute_notebooks` writes executed copies to ``book/chapters/`` (build outputs, not
+  committed). A copy whose notebook, parameters and library source are unchanged is kept, so a
+  prose change in ``book/*.md`` rebuilds in seconds; expensive steps inside the notebooks go
+  through :mod:`geoloss.cache`, so re-running a notebook recomputes only what changed.
+* :func:`build_html` runs ``jupyter-book build`` (1.x: it builds offline) into ``book/_build``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from geoloss.errors import GeolossError
+from geoloss.paths import project_root
+
+PROFILES = ("smoke", "book", "paper")
+_META_KEY = "geoloss"
+
+
+class NotebookFailed(GeolossError):
+    """A notebook raised during execution; the message names it and the failing cell."""
+
+
+@dataclass(frozen=True)
+class BookLayout:
+    """Folders of a book: notebooks in, executed chapters and HTML out."""
+
+    root: Path
+
+    @property
+    def notebooks(self) -> Path:
+        return self.root / "notebooks"
+
+    @property
+    def book(self) -> Path:
+        return self.root / "book"
+
+    @property
+    def params(self) -> Path:
+        return self.book / "params"
+
+    @property
+    def chapters(self) -> Path:
+        return self.book / "chapters"
+
+    @property
+    def html(self) -> Path:
+        return self.book / "_build" / "html"
+
+    @classmethod
+    def default(cls) -> BookLayout:
+        root = project_root()
+        if root is None:
+            raise GeolossError("the book needs a source checkout of geoloss (pip install -e .)")
+        return cls(root)
+
+
+def load_profile(profile: str, layout: BookLayout | None = None) -> dict[str, Any]:
+    """The parsed ``book/params/<profile>.yaml``."""
+    layout = layout or BookLayout.default()
+    path = layout.params / f"{profile}.yaml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in layout.params.glob("*.yaml")))
+        raise GeolossError(f"{path}: no such profile (known: {known})")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        raise GeolossError(f"{path}{line}: invalid YAML: {err}") from None
+    if not isinstance(data.get("notebooks", {}), dict):
+        raise GeolossError(f"{path}: 'notebooks' must map notebook names to parameter dicts")
+    return data
+
+
+def notebook_parameters(profile: str, name: str, layout: BookLayout | None = None) -> dict[str, Any]:
+    """Papermill parameters of notebook ``name`` at ``profile`` (always includes ``profile``)."""
+    entry = (load_profile(profile, layout).get("notebooks") or {}).get(name) or {}
+    return {"profile": profile, **entry}
+
+
+def chapter_names(layout: BookLayout | None = None) -> list[str]:
+    """Notebook names in book order: the ``chapters/<name>`` entries of ``book/_toc.yml``."""
+    layout = layout or BookLayout.default()
+    toc = yaml.safe_load((layout.book / "_toc.yml").read_text())
+    names: list[str] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            file = node.get("file")
+            if isinstance(file, str) and file.startswith("chapters/"):
+                names.append(file.removeprefix("chapters/").removesuffix(".ipynb"))
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item)
+
+    walk(toc)
+    missing = [n for n in names if not (layout.notebooks / f"{n}.ipynb").is_file()]
+    if missing:
+        raise GeolossError(f"{layout.book / '_toc.yml'}: no notebook for {', '.join(missing)}")
+    return names
+
+
+def _source_fingerprint(layout: BookLayout) -> str:
+    """Hash of the library source: an executed chapter is stale when the code changes."""
+    h = hashlib.sha256()
+    src = layout.root / "src" / "geoloss"
+    for f in sorted(src.rglob("*.py")):
+        h.update(str(f.relative_to(src)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def execution_key(name: str, parameters: dict[str, Any], layout: BookLayout) -> str:
+    """Hash of what an executed chapter depends on: notebook, parameters, library source."""
+    h = hashlib.sha256()
+    h.update((layout.notebooks / f"{name}.ipynb").read_bytes())
+    h.update(json.dumps(parameters, sort_keys=True, default=str).encode())
+    h.update(_source_fingerprint(layout).encode())
+    return h.hexdigest()[:16]
+
+
+def _stored_key(path: Path) -> str | None:
+    try:
+        return json.loads(path.read_text())["metadata"].get(_META_KEY, {}).get("key")
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def execute_notebook(
+    notebook: Path, output: Path, parameters: dict[str, Any], key: str | None = None,
+    timeout_s: int | None = None,
+) -> float:
+    """Execute ``notebook`` with papermill into ``output`` (atomically); returns seconds.
+
+    On failure raises :class:`NotebookFailed` naming the notebook and the failing cell; the
+    executed copy with the error goes to ``book/_build/failed/`` for inspection.
+    """
+    import nbformat
+    import papermill as pm
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{output.stem}.", suffix=".ipynb", dir=output.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    start = time.perf_counter()
+    try:
+        pm.execute_notebook(
+            str(notebook), str(tmp), parameters=parameters, cwd=str(notebook.parent),
+            progress_bar=False, kernel_name="python3", execution_timeout=timeout_s,
+        )
+    except pm.PapermillExecutionError as err:
+        failed = output.parent.parent / "_build" / "failed" / output.name
+        failed.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, failed)
+        raise NotebookFailed(
+            f"{notebook}: cell {err.cell_index} (execution count {err.exec_count}) raised "
+            f"{err.ename}: {err.evalue.splitlines()[0] if err.evalue else ''} "
+            f"[executed copy: {failed}]"
+        ) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    nb = nbformat.read(tmp, as_version=4)
+    nb.metadata[_META_KEY] = {"key": key, "parameters": parameters}
+    nbformat.write(nb, tmp)
+    os.replace(tmp, output)
+    return time.perf_counter() - start
+
+
+def execute_notebooks(
+    profile: str = "book", names: list[str] | None = None, force: bool = False,
+    layout: BookLayout | None = None, progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Execute the chapters at ``profile``; returns one row per notebook (name, seconds, status).
+
+    A chapter whose :func:`execution_key` is unchanged is skipped unless ``force``.
+    """
+    from tqdm.auto import tqdm
+
+    layout = layout or BookLayout.default()
+    if profile not in PROFILES:
+        load_profile(profile, layout)  # a user's own profile file: fail early if it is missing
+    names = names or chapter_names(layout)
+    rows = []
+    bar = tqdm(names, desc=f"notebooks ({profile})", unit="nb", disable=not progress)
+    for name in bar:
+        bar.set_postfix_str(name)
+        params = notebook_parameters(profile, name, layout)
+        out = layout.chapters / f"{name}.ipynb"
+        key = execution_key(name, params, layout)
+        if not force and out.is_file() and _stored_key(out) == key:
+            rows.append({"notebook": name, "seconds": 0.0, "status": "up to date"})
+            continue
+        seconds = execute_notebook(layout.notebooks / f"{name}.ipynb", out, params, key)
+        rows.append({"notebook": name, "seconds": round(seconds, 1), "status": "executed"})
+        bar.write(f"  {name}: {seconds:.1f} s")
+    return rows
+
+
+def build_html(layout: BookLayout | None = None, strict: bool = True) -> Path:
+    """``jupyter-book build book/`` (notebooks are not re-executed); returns ``index.html``."""
+    layout = layout or BookLayout.default()
+    jb = Path(sys.executable).with_name("jupyter-book")
+    cmd = [str(jb) if jb.exists() else "jupyter-book", "build", str(layout.book)]
+    if strict:
+        cmd += ["--warningiserror", "--keep-going"]
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        tail = "\n".join((result.stdout + result.stderr).strip().splitlines()[-15:])
+        raise GeolossError(f"jupyter-book build {layout.book} failed:\n{tail}")
+    index = layout.html / "index.html"
+    if not index.is_file():
+        raise GeolossError(f"jupyter-book build finished but {index} is missing")
+    return index
+
+
+def build(profile: str = "book", names: list[str] | None = None, force: bool = False,
+          html: bool = True) -> Path | None:
+    """Execute every chapter at ``profile`` and build the HTML book; returns ``index.html``."""
+    rows = execute_notebooks(profile, names, force)
+    total = sum(r["seconds"] for r in rows)
+    print(f"executed {sum(r['status'] == 'executed' for r in rows)} of {len(rows)} notebooks "
+          f"in {total:.0f} s")
+    if not html:
+        return None
+    index = build_html()
+    print(f"book: {index}")
+    return index
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
+    """``geoloss book``: execute the notebooks at a profile and build the HTML book."""
+    p = subparsers.add_parser("book", help="execute the notebooks (papermill) and build the book",
+                              description=build.__doc__)
+    p.add_argument("--profile", default="book", help="smoke | book | paper (default: book)")
+    p.add_argument("--only", nargs="+", metavar="NOTEBOOK", help="execute only these chapters")
+    p.add_argument("--force", action="store_true", help="re-execute up-to-date chapters")
+    p.add_argument("--no-html", action="store_true", help="execute only, skip jupyter-book")
+    p.set_defaults(func=lambda a: build(a.profile, a.only, a.force, not a.no_html) and 0)

@@ -1,0 +1,61 @@
+"""``geoloss`` command line: one subcommand per library module.
+
+Each module listed in :data:`SUBCOMMAND_MODULES` defines ``add_subcommand(subparsers)``, which adds its
+parser and sets ``func`` (called with the parsed arguments; returns an exit code or None).
+Heavy imports (torch, open3d, pycolmap) stay inside those functions so that ``--help`` is fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from geoloss.errors import GeolossError
+
+#: modules that define ``add_subcommand``, in the order of ``--help``; one not built yet is skipped
+SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "geoloss.datasets",
+    "geoloss.scenes.cli",
+    "geoloss.book",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``geoloss`` parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="geoloss",
+        description="Camera pose regression with geometric losses: data, training, the book.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name and module_name.startswith(err.name):
+                continue  # that part of the library is not built yet
+            raise
+        module.add_subcommand(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``geoloss`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        code = args.func(args)
+    except GeolossError as err:
+        print(f"geoloss: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("geoloss: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

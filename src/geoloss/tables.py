@@ -1,0 +1,79 @@
+"""Tables the book shows: our numbers beside the thesis' (pandas DataFrames)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+
+from geoloss import thesis
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[^a-z0-9]", "", name.lower())
+
+
+def thesis_scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
+    """The thesis' ``(dataset, scene)`` row that a dataset folder stands for, if any.
+
+    Real datasets match by name (``7scenes/chess``); a synthetic scene matches the thesis scene
+    it imitates: ``synthetic/chess`` → 7Scenes Chess, ``synthetic/university-office`` →
+    University Office, ``synthetic/uwa-lab-rich`` → UWA-lab.
+    """
+    rows = thesis.dataset_sizes()[["dataset", "scene"]].itertuples(index=False)
+    rows = [(d, s) for d, s in rows]
+    ds, sc = _norm(dataset), _norm(scene)
+    for d, s in rows:
+        if _norm(d) == ds and _norm(s) == sc:
+            return d, s
+    if ds != "synthetic":
+        return None
+    for d, s in rows:  # "<dataset>-<scene>" names first (University Office vs 7Scenes Office)
+        if sc == _norm(d) + _norm(s) or sc.startswith(_norm(d) + _norm(s)):
+            return d, s
+    for d, s in rows:
+        if sc == _norm(s) or sc.startswith(_norm(s)):
+            return d, s
+    return None
+
+
+def dataset_sizes(root: str | Path | None = None) -> pd.DataFrame:
+    """``tab:datasetsizes`` recomputed for the datasets present under ``root``, beside the thesis.
+
+    Ours: the extents of the camera positions (max − min per axis, metres), the numbers of
+    training and test images. One row per thesis scene (ours empty where absent) plus one per
+    present dataset that the thesis does not have.
+    """
+    from geoloss import datasets
+
+    paper = thesis.dataset_sizes().rename(
+        columns={"extents_m": "thesis_extents_m", "n_train": "thesis_n_train",
+                 "n_test": "thesis_n_test"}
+    )
+    ours = []
+    for row in datasets.discover(root).itertuples(index=False):
+        summary = datasets.summarize(datasets.read_dataset(row.path))
+        match = thesis_scene_for(row.dataset, row.scene)
+        ours.append({
+            "dataset": match[0] if match else row.dataset,
+            "scene": match[1] if match else row.scene,
+            "source": f"{row.dataset}/{row.scene}",
+            "extents_m": thesis.format_extents(tuple(round(float(v), 1) for v in summary["extent_m"])),
+            "n_train": summary["n_train"],
+            "n_test": summary["n_test"],
+        })
+    ours_df = pd.DataFrame(ours, columns=["dataset", "scene", "source", "extents_m", "n_train",
+                                          "n_test"])
+    # thesis order; a scene present several times (plain and rich variants) gets several rows;
+    # datasets the thesis does not have come last
+    paper["_order"] = range(len(paper))
+    table = paper.merge(ours_df, on=["dataset", "scene"], how="outer", sort=False)
+    table = table.sort_values(["_order", "source"], kind="stable", na_position="last")
+    table = table.drop(columns="_order")
+    for col in ("thesis_n_train", "thesis_n_test", "n_train", "n_test"):
+        table[col] = table[col].astype("Int64")
+    return table.reset_index(drop=True)[
+        ["dataset", "scene", "thesis_extents_m", "thesis_n_train", "thesis_n_test", "source",
+         "extents_m", "n_train", "n_test"]
+    ]

@@ -1,0 +1,105 @@
+"""The notebook → book pipeline: profiles, clean notebooks, papermill execution, the HTML build."""
+
+import json
+import shutil
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from geoloss import book
+from geoloss.cli import main
+from geoloss.errors import GeolossError
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+LAYOUT = book.BookLayout(ROOT)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_committed_notebook_has_no_outputs_and_a_parameters_cell(path):
+    nb = json.loads(path.read_text())
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    assert all(not c.get("outputs") and c.get("execution_count") is None for c in code)
+    tagged = [c for c in code if "parameters" in c.get("metadata", {}).get("tags", [])]
+    assert len(tagged) == 1 and "profile" in "".join(tagged[0]["source"])
+
+
+def test_every_notebook_is_a_chapter_and_every_profile_loads():
+    assert sorted(book.chapter_names(LAYOUT)) == sorted(p.stem for p in NOTEBOOKS)
+    for profile in book.PROFILES:
+        data = book.load_profile(profile, LAYOUT)
+        for name in data.get("notebooks", {}):
+            assert (ROOT / "notebooks" / f"{name}.ipynb").is_file(), f"{profile}: {name}"
+        assert book.notebook_parameters(profile, "datasets", LAYOUT)["profile"] == profile
+
+
+def test_bad_profile_names_the_file_and_line(tmp_path):
+    layout = book.BookLayout(tmp_path)
+    layout.params.mkdir(parents=True)
+    (layout.params / "broken.yaml").write_text("notebooks:\n  datasets: {a: 1\n")
+    with pytest.raises(GeolossError, match=r"broken\.yaml:\d+: invalid YAML"):
+        book.load_profile("broken", layout)
+    with pytest.raises(GeolossError, match="no such profile"):
+        book.load_profile("nope", layout)
+
+
+def test_cli_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("book", "datasets"):
+        assert command in out
+
+
+@pytest.fixture(scope="module")
+def smoke_layout(tmp_path_factory):
+    """A throw-away copy of the book whose notebooks and library are the checkout's own."""
+    root = tmp_path_factory.mktemp("bookcopy")
+    (root / "notebooks").symlink_to(ROOT / "notebooks")
+    (root / "src").symlink_to(ROOT / "src")
+    shutil.copytree(ROOT / "book", root / "book", ignore=shutil.ignore_patterns("_build", "chapters"))
+    return book.BookLayout(root)
+
+
+@pytest.mark.notebooks
+@pytest.mark.parametrize("name", [p.stem for p in NOTEBOOKS])
+def test_notebook_runs_at_smoke_profile(smoke_layout, name):
+    rows = book.execute_notebooks("smoke", [name], layout=smoke_layout, progress=False)
+    assert rows[0]["status"] in ("executed", "up to date")
+    executed = nbformat.read(smoke_layout.chapters / f"{name}.ipynb", as_version=4)
+    errors = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
+              if o.get("output_type") == "error"]
+    assert not errors
+    assert executed.metadata["geoloss"]["parameters"]["profile"] == "smoke"
+    # unchanged notebook, parameters and library: not executed again
+    again = book.execute_notebooks("smoke", [name], layout=smoke_layout, progress=False)
+    assert again[0]["status"] == "up to date"
+
+
+@pytest.mark.book
+def test_book_builds_html(smoke_layout):
+    book.execute_notebooks("smoke", layout=smoke_layout, progress=False)
+    index = book.build_html(smoke_layout)
+    assert index.is_file()
+    html = smoke_layout.html
+    for name in book.chapter_names(smoke_layout):
+        page = (html / "chapters" / f"{name}.html").read_text()
+        assert "Traceback" not in page
+
+
+def test_failing_notebook_names_itself_and_the_cell(tmp_path):
+    nb = nbformat.v4.new_notebook()
+    params = nbformat.v4.new_code_cell("profile = 'smoke'")
+    params.metadata["tags"] = ["parameters"]
+    nb.cells = [params, nbformat.v4.new_code_cell("1 / 0")]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    src = tmp_path / "notebooks" / "broken.ipynb"
+    src.parent.mkdir()
+    nbformat.write(nb, src)
+    out = tmp_path / "book" / "chapters" / "broken.ipynb"
+    with pytest.raises(book.NotebookFailed, match=r"broken\.ipynb: cell \d+ .*ZeroDivisionError"):
+        book.execute_notebook(src, out, {"profile": "smoke"})
+    assert not out.exists()  # nothing half-written where the book reads chapters
+    assert (tmp_path / "book" / "_build" / "failed" / "broken.ipynb").is_file()

@@ -1,0 +1,47 @@
+"""Our dataset-size table beside the thesis' tab:datasetsizes."""
+
+import numpy as np
+import pytest
+
+from geoloss import datasets, tables, thesis
+
+
+def test_thesis_table_matches_the_thesis_averages():
+    sizes = thesis.dataset_sizes()
+    assert len(sizes) == 19
+    seven = sizes[sizes.dataset == "7scenes"]
+    # the thesis prints the 7Scenes averages as 3714 train / 2429 test
+    assert seven.n_train.mean() == pytest.approx(3714, abs=1)
+    assert seven.n_test.mean() == pytest.approx(2429, abs=1)
+
+
+@pytest.mark.parametrize(("dataset", "scene", "expected"), [
+    ("7scenes", "chess", ("7scenes", "chess")),
+    ("cambridge", "kings_college", ("cambridge", "KingsCollege")),
+    ("synthetic", "chess", ("7scenes", "chess")),
+    ("synthetic", "university-office", ("university", "office")),
+    ("synthetic", "uwa-lab-rich", ("uwa", "uwa-lab")),
+    ("synthetic", "office", ("7scenes", "office")),
+    ("mine", "kitchen", None),
+])
+def test_thesis_scene_for(dataset, scene, expected):
+    assert tables.thesis_scene_for(dataset, scene) == expected
+
+
+def test_dataset_sizes_puts_ours_beside_the_thesis(tmp_path):
+    rng = np.random.default_rng(0)
+    root = tmp_path / "synthetic" / "chess"
+    positions = {1: [[0, 0, 0], [1, 0.5, 2]], 2: [[0.2, 0.1, 0.3]]}
+    for seq, ps in positions.items():
+        for i, p in enumerate(ps):
+            rgb = rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)
+            datasets.write_7scenes_frame(root, seq, i, rgb, np.array(p, float), np.array([1.0, 0, 0, 0]))
+    datasets.write_7scenes_splits(root, [1], [2])
+    table = tables.dataset_sizes(tmp_path)
+    chess = table[(table.dataset == "7scenes") & (table.scene == "chess")].iloc[0]
+    assert chess.source == "synthetic/chess"
+    assert (chess.n_train, chess.n_test) == (2, 1)
+    assert chess.extents_m == "1×0.5×2"
+    assert chess.thesis_n_train == 4000
+    assert table.n_train.notna().sum() == 1
+    assert len(table) == 19
