@@ -184,6 +184,10 @@ def execute_notebook(
         raise
     nb = nbformat.read(tmp, as_version=4)
     nb.metadata[_META_KEY] = {"key": key, "parameters": parameters}
+    for cell in nb.cells:  # the book shows the injected values, not the notebook's defaults
+        tags = cell.metadata.get("tags", [])
+        if "parameters" in tags and "remove-cell" not in tags:
+            cell.metadata["tags"] = [*tags, "remove-cell"]
     nbformat.write(nb, tmp)
     os.replace(tmp, output)
     return time.perf_counter() - start
