@@ -77,3 +77,8 @@ def dataset_sizes(root: str | Path | None = None) -> pd.DataFrame:
         ["dataset", "scene", "thesis_extents_m", "thesis_n_train", "thesis_n_test", "source",
          "extents_m", "n_train", "n_test"]
     ]
+
+
+def styled(table: pd.DataFrame, precision: int = 2):
+    """A table as the book shows it: no index, missing values as '—', fixed precision."""
+    return table.style.hide(axis="index").format(na_rep="—", precision=precision)
