@@ -1,0 +1,142 @@
+"""The trainer: it learns, logs every term, and resumes bit-exactly after SIGKILL."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from geoloss import train as tr
+from geoloss.errors import GeolossError
+
+# A tiny three-regressor model with dropout (so the resume must restore torch's RNG) and a
+# fixed feature set; shared verbatim by the test process and the subprocess that gets killed.
+SETUP = """
+import time
+import torch
+from torch import nn
+from geoloss import train as tr
+
+torch.set_num_threads(1)
+
+class TinyPoseNet(nn.Module):
+    def __init__(self):
+        super().__init__()
+        gen = torch.Generator().manual_seed(0)
+        self.body = nn.Sequential(nn.Linear(16, 32), nn.ReLU(), nn.Dropout(0.3))
+        self.heads = nn.ModuleList(nn.Linear(32, 7) for _ in range(3))
+        for prm in self.parameters():
+            with torch.no_grad():
+                prm.copy_(torch.randn(prm.shape, generator=gen) * 0.1)
+
+    def forward(self, x):
+        h = self.body(x)
+        outs = [head(h) for head in self.heads]
+        return [o[:, :3] for o in outs], [o[:, 3:] for o in outs]
+
+def make_data():
+    gen = torch.Generator().manual_seed(1)
+    features = torch.randn(60, 16, generator=gen)
+    p = features[:, :3] * 2.0
+    # a rotation that the features determine (w > 0), so the model can learn it
+    q = torch.nn.functional.normalize(torch.cat([torch.full((60, 1), 2.0), features[:, 3:6]], 1), dim=1)
+    return tr.FeatureSet(features, p, q)
+
+class SlowData:
+    def __init__(self, data, delay):
+        self.data, self.delay = data, delay
+    def __len__(self):
+        return len(self.data)
+    def batch(self, indices, epoch):
+        time.sleep(self.delay)
+        return self.data.batch(indices, epoch)
+
+CONFIG = tr.TrainConfig(loss_id=0, iterations=300, batch_size=16, checkpoint_every=20, seed=3, lr=3e-3,
+                        device="cpu")
+"""
+
+
+@pytest.fixture
+def setup_ns():
+    threads = torch.get_num_threads()
+    ns: dict = {}
+    exec(SETUP, ns)
+    yield ns
+    torch.set_num_threads(threads)
+
+
+def test_batches_cover_each_epoch_once():
+    seen = np.concatenate([tr.batch_indices(10, 5, step, seed=0)[0] for step in range(2)])
+    assert sorted(seen) == list(range(10))
+    assert tr.batch_indices(10, 5, 2, seed=0)[1] == 1
+    a, _ = tr.batch_indices(10, 5, 2, seed=0)
+    b, _ = tr.batch_indices(10, 5, 0, seed=0)
+    assert not np.array_equal(a, b)  # a new permutation each epoch
+
+
+def test_training_reduces_the_loss_and_logs_every_term(setup_ns, tmp_path):
+    cfg = setup_ns["CONFIG"]
+    ckpt = tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), cfg, tmp_path,
+                    progress=False)
+    log = tr.read_log(tmp_path)
+    assert len(log) == cfg.iterations and list(log.step) == list(range(cfg.iterations))
+    assert {"loss", "epoch"} <= set(log.columns) and len(log.columns) > 4  # the loss' own terms
+    assert log.loss.iloc[-20:].mean() < 0.5 * log.loss.iloc[:20].mean()
+    state = tr.load_checkpoint(ckpt)
+    assert state["step"] == cfg.iterations
+
+
+def test_resume_after_sigkill_is_bit_exact(setup_ns, tmp_path):
+    killed_dir, clean_dir = tmp_path / "killed", tmp_path / "clean"
+    script = SETUP + (
+        f"\ntr.train(TinyPoseNet(), SlowData(make_data(), 0.01), CONFIG, {str(killed_dir)!r}, "
+        "progress=False)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    ckpt = killed_dir / tr.CHECKPOINT
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if ckpt.exists() and tr.load_checkpoint(ckpt)["step"] >= 60:
+                break
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    killed_at = tr.load_checkpoint(ckpt)["step"]
+    assert 60 <= killed_at < setup_ns["CONFIG"].iterations, "the run was not killed midway"
+
+    cfg = setup_ns["CONFIG"]
+    tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), cfg, killed_dir, resume=True,
+             progress=False)
+    tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), cfg, clean_dir, progress=False)
+    resumed = tr.load_checkpoint(killed_dir / tr.CHECKPOINT)["model"]
+    clean = tr.load_checkpoint(clean_dir / tr.CHECKPOINT)["model"]
+    assert resumed.keys() == clean.keys()
+    for key in clean:
+        assert torch.equal(resumed[key], clean[key]), key
+    lines_resumed = (killed_dir / tr.LOG).read_text().splitlines()
+    lines_clean = (clean_dir / tr.LOG).read_text().splitlines()
+    assert [json.loads(a) for a in lines_resumed] == [json.loads(b) for b in lines_clean]
+
+
+def test_resume_refuses_another_config(setup_ns, tmp_path):
+    cfg = tr.TrainConfig(loss_id=0, iterations=5, batch_size=8, checkpoint_every=5, device="cpu")
+    tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), cfg, tmp_path, progress=False)
+    other = tr.TrainConfig(loss_id=6, iterations=10, batch_size=8, checkpoint_every=5, device="cpu")
+    with pytest.raises(GeolossError, match="another config"):
+        tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), other, tmp_path,
+                 resume=True, progress=False)
+
+
+def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(b"\x80\x02 not a checkpoint")
+    with pytest.raises(GeolossError, match="checkpoint.pt: not a readable checkpoint"):
+        tr.load_checkpoint(bad)
