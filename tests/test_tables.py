@@ -21,6 +21,9 @@ def test_thesis_table_matches_the_thesis_averages():
     ("synthetic", "chess", ("7scenes", "chess")),
     ("synthetic", "university-office", ("university", "office")),
     ("synthetic", "uwa-lab-rich", ("uwa", "uwa-lab")),
+    ("synthetic", "uni_office", ("university", "office")),
+    ("synthetic", "uwa_lab_plain", ("uwa", "uwa-lab")),
+    ("synthetic", "kingscollege", ("cambridge", "KingsCollege")),
     ("synthetic", "office", ("7scenes", "office")),
     ("mine", "kitchen", None),
 ])

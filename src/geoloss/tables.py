@@ -29,9 +29,11 @@ def thesis_scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
             return d, s
     if ds != "synthetic":
         return None
-    for d, s in rows:  # "<dataset>-<scene>" names first (University Office vs 7Scenes Office)
-        if sc == _norm(d) + _norm(s) or sc.startswith(_norm(d) + _norm(s)):
-            return d, s
+    # "<dataset>-<scene>" names first (University Office vs 7Scenes Office); "uni_" abbreviates
+    for name in (sc, "university" + sc.removeprefix("uni") if sc.startswith("uni") else sc):
+        for d, s in rows:
+            if name.startswith(_norm(d) + _norm(s)):
+                return d, s
     for d, s in rows:
         if sc == _norm(s) or sc.startswith(_norm(s)):
             return d, s
