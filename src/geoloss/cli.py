@@ -17,6 +17,7 @@ from geoloss.errors import GeolossError
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "geoloss.datasets",
     "geoloss.scenes.cli",
+    "geoloss.training_cli",
     "geoloss.book",
 )
 

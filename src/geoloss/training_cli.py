@@ -1,0 +1,222 @@
+"""``geoloss train`` and ``geoloss evaluate``: a loss ID trained on a scene, a run evaluated.
+
+Regimes (``--regime``):
+
+* ``heads`` (default, the CPU regime): the backbone is frozen, its features are extracted once
+  and cached (:func:`geoloss.features.extract_features`), the three regressors are trained on
+  them (:func:`geoloss.features.train_heads`);
+* ``finetune``: the whole network is trained on images (:func:`train_finetune`; a GPU job).
+
+A run folder holds the trainer's ``checkpoint.pt``, ``log.jsonl``, ``config.json`` and
+``run.json`` (regime, backbone, preprocessing, dataset), which ``geoloss evaluate`` reads to
+rebuild the model (:func:`geoloss.features.load_run`). Default run folder:
+``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from geoloss.errors import GeolossError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from geoloss.train import TrainConfig
+
+__all__ = ["add_subcommand", "default_run_dir", "evaluate_run", "train_finetune"]
+
+_BACKBONES = ("efficientnet-lite0", "googlenet")
+
+
+def default_run_dir(dataset: str | Path, regime: str, backbone: str, loss_id: int | str,
+                    seed: int) -> Path:
+    """``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>`` (``6*`` → ``6star``)."""
+    from geoloss.paths import data_root
+
+    scene = Path(dataset).resolve().name or "scene"
+    loss = str(loss_id).replace("*", "star")
+    return data_root() / "runs" / f"{scene}-{regime}-{backbone}-loss{loss}-seed{seed}"
+
+
+def train_finetune(
+    backbone: str,
+    table: pd.DataFrame,
+    loss_id: int | str | None,
+    config: TrainConfig | None,
+    out_dir: str | Path,
+    *,
+    short_side: int = 256,
+    crop: int = 224,
+    resume: bool = False,
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+) -> Path:
+    """Train the whole network (backbone and heads) on images with random crops; the checkpoint.
+
+    Images: :func:`geoloss.features.pose_dataset` (the backbone's normalisation, a random
+    ``crop`` of the frame resized to ``short_side``, drawn per epoch from ``config.seed``).
+    The model is :func:`geoloss.features.build_model` with ``config.seed``, not frozen.
+    """
+    from geoloss import features as ft
+    from geoloss.train import ImageSet, TrainConfig, train
+
+    config = config if config is not None else TrainConfig()
+    if loss_id is not None:
+        config = dataclasses.replace(config, loss_id=loss_id)
+    model = ft.build_model(backbone, freeze_backbone=False, seed=config.seed)
+    dataset = ft.pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
+                              cache_dir=cache_dir, progress=progress)
+    info = {"regime": "finetune", "backbone": backbone, "head": model.head_name,
+            "model_seed": int(config.seed), "dataset": table.attrs.get("root"),
+            "short_side": int(short_side), "crop": int(crop), "n_crops": None}
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    ft.write_run_info(out_dir, info, resume=resume)
+    return train(model, ImageSet(dataset), config, out_dir, resume=resume, progress=progress)
+
+
+def evaluate_run(checkpoint: str | Path, dataset: str | Path | None = None, split: str = "test",
+                 batch_size: int = 32, progress: bool = False,
+                 root: str | Path | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Per-frame predictions and errors (:func:`geoloss.evaluate.predict`) of a run on a split.
+
+    ``dataset``: the scene folder (default: the run's). Heads runs evaluate the heads on the
+    split's cached centre-crop features; finetune runs the full model on the centre crops.
+    Returns the table (with an ``image`` column) and the run's ``run.json``.
+    """
+    from geoloss import evaluate as ev
+    from geoloss import features as ft
+    from geoloss.datasets import read_dataset
+
+    model, info = ft.load_run(checkpoint)
+    path = dataset if dataset is not None else info.get("dataset")
+    if not path:
+        raise GeolossError(f"{checkpoint}: the run records no dataset; pass --dataset")
+    table = read_dataset(path)
+    mask = (table["split"] == split).to_numpy() if split != "all" else slice(None)
+    images = table["image"].to_numpy()[mask].tolist()
+    if not images:
+        raise GeolossError(f"{path}: no {split!r} frames")
+    if info["regime"] == "heads":
+        data: Any = ft.extract_features(model, table, split, info["short_side"], info["crop"],
+                                        batch_size, progress, root=root)
+    else:
+        cache = Path(root) / "frames" if root is not None else None
+        data = ft.pose_dataset(table, info["backbone"], False, info["short_side"], info["crop"],
+                               split=split, cache_dir=cache, progress=progress)
+    return ev.predict(model, data, batch_size=batch_size, images=images), info
+
+
+def _loss_options(args: argparse.Namespace) -> dict[str, Any]:
+    from geoloss import losses
+
+    options = {k: v for k, v in (("theta", args.theta), ("reduction", args.reduction))
+               if v is not None}
+    try:
+        losses.get(args.loss, **options)
+    except ValueError as err:
+        raise GeolossError(str(err)) from None
+    return options
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from geoloss import features as ft
+    from geoloss import losses
+    from geoloss.datasets import read_dataset
+    from geoloss.train import TrainConfig, read_log
+
+    if args.loss not in losses.IDS:
+        raise GeolossError(f"unknown loss ID {args.loss!r}; known: {', '.join(losses.IDS)}")
+    options = _loss_options(args)
+    if args.regime != "heads" and args.crops != 1:
+        raise GeolossError("--crops applies to the heads regime (finetune draws a random crop "
+                           "per epoch)")
+    iterations = args.iterations if args.iterations is not None else losses.IDS[args.loss].iterations
+    config = TrainConfig(loss_id=args.loss, loss_options=options, iterations=iterations,
+                         batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                         checkpoint_every=args.checkpoint_every, device=args.device)
+    out = Path(args.out) if args.out else default_run_dir(args.dataset, args.regime,
+                                                          args.backbone, args.loss, args.seed)
+    table = read_dataset(args.dataset)
+    progress = not args.quiet
+    if args.regime == "heads":
+        ckpt = ft.train_heads(args.backbone, table, None, config, out, short_side=args.short_side,
+                              crop=args.crop, n_crops=args.crops, resume=args.resume,
+                              progress=progress)
+    else:
+        ckpt = train_finetune(args.backbone, table, None, config, out,
+                              short_side=args.short_side, crop=args.crop, resume=args.resume,
+                              progress=progress)
+    log = read_log(out)
+    last = f", final loss {log['loss'].iloc[-1]:.4g}" if len(log) else ""
+    print(f"{ckpt} (loss {args.loss}, {args.regime}, {args.backbone}, {iterations} iterations"
+          f"{last})")
+    return 0
+
+
+def _format_summary(table: pd.DataFrame) -> str:
+    shown = table.copy()
+    for col in shown.columns:
+        if col.startswith("within_"):
+            shown[col] = (100 * shown[col]).map(lambda v: f"{v:.1f}%")
+    shown["median_position_m"] = shown["median_position_m"].map(lambda v: f"{v:.3f}")
+    shown["median_rotation_deg"] = shown["median_rotation_deg"].map(lambda v: f"{v:.2f}")
+    return shown.to_string()
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from geoloss import evaluate as ev
+
+    frames, info = evaluate_run(args.checkpoint, args.dataset, args.split, args.batch_size,
+                                progress=not args.quiet)
+    ckpt = Path(args.checkpoint)
+    name = (ckpt if ckpt.is_dir() else ckpt.parent).resolve().name
+    if args.csv:
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
+        frames.to_csv(args.csv, index=False)
+    print(f"{name}: {info['regime']}, {info['backbone']}, split {args.split}")
+    print(_format_summary(ev.summary_table({name: frames})))
+    return 0
+
+
+def add_subcommand(subparsers: Any) -> None:
+    """Add ``geoloss train`` and ``geoloss evaluate`` to the CLI."""
+    p = subparsers.add_parser("train", help="train a loss ID on a scene (heads or finetune)")
+    p.add_argument("dataset", metavar="DATASET_PATH", help="scene folder (any layout)")
+    p.add_argument("--loss", required=True, help="loss ID of the thesis' table: 0-9 or 6*")
+    p.add_argument("--theta", choices=["view", "position"], default=None,
+                   help="reading of the thesis' p in θ and α (default: the loss's, view)")
+    p.add_argument("--reduction", choices=["batch_norm", "mean"], default=None,
+                   help="batch reduction of the norms (default: the loss's, batch_norm)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="training steps (default: the thesis', 30 000; 45 000 for 6*)")
+    p.add_argument("--batch-size", type=int, default=75)
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--regime", choices=["heads", "finetune"], default="heads",
+                   help="heads: frozen backbone, cached features (CPU); finetune: everything")
+    p.add_argument("--backbone", choices=list(_BACKBONES), default="efficientnet-lite0")
+    p.add_argument("--short-side", type=int, default=256, help="resize frames to this (px)")
+    p.add_argument("--crop", type=int, default=224, help="square crop fed to the network (px)")
+    p.add_argument("--crops", type=int, default=1,
+                   help="heads regime: crops per training frame (1 = centre only)")
+    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda, ...")
+    p.add_argument("--out", default=None, help="run folder (default: <data root>/runs/<name>)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the run folder's checkpoint (same settings)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_train)
+
+    p = subparsers.add_parser("evaluate", help="median errors and threshold shares of a run")
+    p.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint.pt or its run folder")
+    p.add_argument("--dataset", default=None, help="scene folder (default: the run's)")
+    p.add_argument("--split", choices=["test", "train", "all"], default="test")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--csv", default=None, help="also write the per-frame errors here")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_evaluate)
+

@@ -1,0 +1,281 @@
+"""The feature cache, the heads regime and the `geoloss train` / `geoloss evaluate` commands."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from geoloss import cli, geometry
+from geoloss import datasets as ds
+from geoloss import evaluate as ev
+from geoloss import features as ft
+from geoloss import train as tr
+from geoloss.errors import GeolossError
+from geoloss.models import Taps, efficientnet
+
+torch.set_num_threads(1)
+
+W, H, N_FRAMES = 64, 48, 4  # frames per sequence; sequence 1 trains, 2 tests
+SHORT, CROP = 48, 32  # frames resized to 64×48, 32×32 crops: the backbones accept them
+
+
+def write_scene(root: Path) -> None:
+    rng = np.random.default_rng(0)
+    for seq in (1, 2):
+        for i in range(N_FRAMES):
+            k = 10 * seq + i
+            p = np.array([0.1 * k, 0.5 - 0.02 * k, -0.3 * i])
+            axis_angle = np.array([0.05 * k, 0.3 - 0.1 * i, 0.2])
+            angle = np.linalg.norm(axis_angle)
+            q = np.r_[np.cos(angle / 2), np.sin(angle / 2) * axis_angle / angle]
+            rgb = rng.integers(0, 256, size=(H, W, 3), dtype=np.uint8)
+            ds.write_7scenes_frame(root, seq, i, rgb, p, geometry.canonical_quat(q))
+    ds.write_7scenes_splits(root, train=[1], test=[2])
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data") / "chess"
+    write_scene(root)
+    return root
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("GEOLOSS_DATA", str(tmp_path / "data"))
+    return tmp_path / "cache"
+
+
+@pytest.fixture(scope="module")
+def lite0():
+    return ft.build_model("efficientnet-lite0", seed=0)
+
+
+def test_lite0_input_is_its_own_preprocessing(scene, tmp_path):
+    table = ds.read_dataset(scene)
+    raw = ds.PoseDataset(table, False, SHORT, CROP, mean=None, cache_dir=tmp_path)
+    lite = ft.pose_dataset(table, "efficientnet-lite0", False, SHORT, CROP, cache_dir=tmp_path)
+    x_raw, x = raw[1][0], lite[1][0]
+    assert float(x_raw.max()) > 200  # raw 0..255 RGB
+    torch.testing.assert_close(x, efficientnet.preprocess(x_raw), rtol=0, atol=1e-6)
+    # GoogLeNet: PoseNet's input, the training frames' mean image subtracted.
+    goog = ft.pose_dataset(table, "googlenet", True, SHORT, CROP, cache_dir=tmp_path)
+    assert goog.mean_3HW is not None and goog.mean_3HW.shape == (3, SHORT, W)
+    with pytest.raises(ValueError, match="unknown backbone"):
+        ft.preprocessing("resnet")
+
+
+def test_build_model_is_seeded_and_fingerprinted():
+    a, b, c = (ft.build_model("googlenet", seed=s) for s in (3, 3, 4))
+    assert ft.weights_fingerprint(a) == ft.weights_fingerprint(b)
+    assert ft.weights_fingerprint(a.backbone) != ft.weights_fingerprint(c.backbone)
+    with torch.no_grad():
+        a.heads.final.fc.bias[0] += 1e-3
+    assert ft.weights_fingerprint(a) != ft.weights_fingerprint(b)
+    assert ft.weights_fingerprint(a.backbone) == ft.weights_fingerprint(b.backbone)
+
+
+def test_extract_features_caches_on_disk(scene, cache, lite0, monkeypatch):
+    table = ds.read_dataset(scene)
+    calls = []
+    real = type(lite0).features
+
+    def counting(self, x):
+        calls.append(len(x))
+        return real(self, x)
+
+    monkeypatch.setattr(type(lite0), "features", counting)
+    lite0.train()
+    f = ft.extract_features(lite0, table, "test", SHORT, CROP, batch_size=3, progress=False)
+    assert calls == [3, 1] and lite0.training and not lite0.backbone.training  # mode restored
+    assert [tuple(t.shape) for t in f.taps] == [(4, 80, 4, 4), (4, 112, 4, 4), (4, 1280)]
+    np.testing.assert_array_equal(f.rows_N, [4, 5, 6, 7])
+    p, q = ds.poses_of(table)
+    np.testing.assert_allclose(f.p_N3.numpy(), p[4:], rtol=1e-6)
+    np.testing.assert_allclose(f.q_N4.numpy(), q[4:], rtol=1e-6)
+    # The cached taps are the eval-mode backbone's on the centre crops (batches of 3 + 1 here,
+    # of 4 below: float sums differ in the last bits).
+    images = ft.pose_dataset(table, "efficientnet-lite0", False, SHORT, CROP, split="test",
+                             cache_dir=cache / "frames")
+    lite0.eval()
+    with torch.no_grad():
+        direct = real(lite0, torch.stack([images[i][0] for i in range(4)]))
+    for a, b in zip(f.taps, direct, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)
+    # Second call: from disk, the backbone is not run.
+    calls.clear()
+    again = ft.extract_features(lite0, table, "test", SHORT, CROP, progress=False)
+    assert calls == [] and again.path == f.path
+    for a, b in zip(again.taps, f.taps, strict=True):
+        assert torch.equal(a, b)
+    # Another crop size, or a touched image, is another entry.
+    ft.extract_features(lite0, table, "test", SHORT, CROP - 8, progress=False)
+    assert calls == [4]
+    img = table["image"].iloc[5]
+    st = os.stat(img)
+    os.utime(img, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    changed = ft.extract_features(lite0, table, "test", SHORT, CROP, progress=False)
+    assert calls == [4, 4] and changed.path != f.path
+
+
+def test_random_crops_augment_training_frames(scene, cache, lite0):
+    table = ds.read_dataset(scene)
+    centre = ft.extract_features(lite0, table, "train", SHORT, CROP, progress=False)
+    f = ft.extract_features(lite0, table, "train", SHORT, CROP, progress=False, n_crops=3,
+                            seed=5)
+    assert len(f.p_N3) == 12
+    np.testing.assert_array_equal(f.rows_N, np.tile([0, 1, 2, 3], 3))
+    assert torch.equal(f.p_N3[8:], centre.p_N3)
+    torch.testing.assert_close(f.taps.features_NC[:4], centre.taps.features_NC)  # crop 0: centre
+    assert not torch.allclose(f.taps.features_NC[4:8], centre.taps.features_NC)
+    assert not torch.allclose(f.taps.features_NC[4:8], f.taps.features_NC[8:])
+    same = ft.extract_features(lite0, table, "train", SHORT, CROP, progress=False, n_crops=3,
+                               seed=5)
+    assert same.path == f.path
+    with pytest.raises(ValueError, match="centre crop only"):
+        ft.extract_features(lite0, table, "test", SHORT, CROP, progress=False, n_crops=2)
+
+
+def test_head_model_shares_the_heads(lite0):
+    taps = Taps(torch.randn(2, 80, 4, 4), torch.randn(2, 112, 4, 4), torch.randn(2, 1280))
+    head_model = ft.HeadModel(lite0)
+    assert head_model.heads is lite0.heads
+    assert set(head_model.state_dict()) == {k for k in lite0.state_dict()
+                                            if k.startswith("heads.")}
+    head_model.eval()
+    lite0.eval()
+    with torch.no_grad():
+        p_hat, q_hat = head_model(tuple(taps))
+        ref_p, ref_q = lite0.heads(taps)
+        p, q = head_model.predict(taps)
+    for a, b in zip(p_hat + q_hat, ref_p + ref_q, strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(p, ref_p[-1])
+    torch.testing.assert_close(q.norm(dim=1), torch.ones(2))
+
+
+def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_path):
+    table = ds.read_dataset(scene)
+    config = tr.TrainConfig(iterations=25, batch_size=4, lr=1e-3, seed=1, device="cpu")
+    out = tmp_path / "run"
+    ckpt = ft.train_heads("efficientnet-lite0", table, 6, config, out, short_side=SHORT,
+                          crop=CROP, progress=False)
+    log = tr.read_log(out)
+    assert len(log) == 25 and log["loss"].iloc[-5:].mean() < log["loss"].iloc[:5].mean()
+    info = json.loads((out / ft.RUN_INFO).read_text())
+    assert info["regime"] == "heads" and info["model_seed"] == 1 and info["crop"] == CROP
+    model, info2 = ft.load_run(ckpt)
+    assert info2 == info and not model.training
+    state = tr.load_checkpoint(ckpt)["model"]
+    assert torch.equal(model.state_dict()["heads.final.fc.weight"], state["heads.final.fc.weight"])
+    # The full model on the images and its heads on the cached taps give the same poses.
+    images = ft.pose_dataset(table, "efficientnet-lite0", False, SHORT, CROP, split="test",
+                             cache_dir=cache / "frames")
+    on_images = ev.predict(model, images)
+    on_taps = ev.predict(model, ft.extract_features(model, table, "test", SHORT, CROP,
+                                                    progress=False))
+    cols = ["px_hat", "py_hat", "pz_hat", "qw_hat", "qx_hat", "qy_hat", "qz_hat",
+            "position_error_m", "rotation_error_deg"]
+    np.testing.assert_allclose(on_images[cols].to_numpy(), on_taps[cols].to_numpy(),
+                               rtol=1e-4, atol=1e-5)
+    # A tampered backbone is refused.
+    bad = json.loads((out / ft.RUN_INFO).read_text())
+    bad["weights"] = "0" * 16
+    (out / ft.RUN_INFO).write_text(json.dumps(bad))
+    with pytest.raises(GeolossError, match="backbone differs"):
+        ft.load_run(out)
+
+
+# --- the command line ----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def geoloss(monkeypatch):
+    if "geoloss.training_cli" not in cli.SUBCOMMAND_MODULES:
+        monkeypatch.setattr(cli, "SUBCOMMAND_MODULES",
+                            (*cli.SUBCOMMAND_MODULES, "geoloss.training_cli"))
+    return cli.main
+
+
+def train_args(scene, out, *extra):
+    return ["train", str(scene), "--loss", "6", "--iterations", "6", "--batch-size", "3",
+            "--short-side", str(SHORT), "--crop", str(CROP), "--checkpoint-every", "2",
+            "--seed", "2", "--out", str(out), "--quiet", *extra]
+
+
+def test_cli_train_resume_evaluate(scene, cache, tmp_path, geoloss, monkeypatch, capsys):
+    assert geoloss(train_args(scene, tmp_path / "full", "--lr", "1e-3")) == 0
+    assert "checkpoint.pt (loss 6, heads, efficientnet-lite0, 6 iterations" in capsys.readouterr().out
+    full = tr.load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    assert full["step"] == 6
+
+    # Interrupted at step 5 (after the checkpoint of step 4), then resumed through the CLI.
+    real_batch = tr.FeatureSet.batch
+    calls = []
+
+    def interrupted(self, indices, epoch):
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return real_batch(self, indices, epoch)
+
+    monkeypatch.setattr(tr.FeatureSet, "batch", interrupted)
+    part = tmp_path / "part"
+    assert geoloss(train_args(scene, part, "--lr", "1e-3")) == 130
+    assert tr.load_checkpoint(part / "checkpoint.pt")["step"] == 4
+    monkeypatch.setattr(tr.FeatureSet, "batch", real_batch)
+    assert geoloss(train_args(scene, part, "--lr", "1e-3", "--resume")) == 0
+    resumed = tr.load_checkpoint(part / "checkpoint.pt")
+    assert resumed["step"] == 6
+    for k, v in full["model"].items():
+        assert torch.equal(v, resumed["model"][k]), k
+    assert tr.read_log(part)["step"].tolist() == list(range(6))
+    # Resuming with other settings is a one-line error.
+    assert geoloss(train_args(scene, part, "--lr", "1e-3", "--resume", "--crops", "2")) == 2
+    assert "other settings (n_crops)" in capsys.readouterr().err
+
+    csv = tmp_path / "frames.csv"
+    assert geoloss(["evaluate", str(part / "checkpoint.pt"), "--csv", str(csv), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "part: heads, efficientnet-lite0, split test" in printed
+    assert "median_position_m" in printed and "within_10cm_5deg" in printed
+    frames = pd.read_csv(csv)
+    assert len(frames) == N_FRAMES and frames["image"].str.contains("seq-02").all()
+    model, _ = ft.load_run(part)
+    expected = ev.summary(ev.predict(model, ft.extract_features(model, ds.read_dataset(scene),
+                                                                "test", SHORT, CROP,
+                                                                progress=False)))
+    assert f"{expected['median_position_m']:.3f}" in printed
+
+
+def test_cli_errors_are_one_line(scene, cache, tmp_path, geoloss, capsys):
+    assert geoloss(["train", str(scene), "--loss", "0", "--theta", "view", "--out",
+                    str(tmp_path / "r"), "--quiet"]) == 2
+    assert "loss ID 0 has no option theta" in capsys.readouterr().err
+    assert geoloss(["train", str(scene), "--loss", "12", "--quiet"]) == 2
+    assert "unknown loss ID" in capsys.readouterr().err
+    assert geoloss(["train", str(scene), "--loss", "6", "--regime", "finetune", "--crops", "3",
+                    "--quiet"]) == 2
+    assert "--crops applies to the heads regime" in capsys.readouterr().err
+    assert geoloss(["evaluate", str(tmp_path / "nothing")]) == 2
+    assert "run.json: no such file" in capsys.readouterr().err
+
+
+def test_cli_finetune_regime(scene, cache, tmp_path, geoloss, capsys):
+    out = tmp_path / "ft"
+    args = train_args(scene, out, "--regime", "finetune", "--backbone", "googlenet")
+    args[args.index("--iterations") + 1] = "2"
+    assert geoloss(args) == 0
+    info = json.loads((out / ft.RUN_INFO).read_text())
+    assert info["regime"] == "finetune" and info["backbone"] == "googlenet"
+    state = tr.load_checkpoint(out / "checkpoint.pt")["model"]
+    untrained = ft.build_model("googlenet", freeze_backbone=False, seed=2).state_dict()
+    assert not torch.equal(state["backbone.conv1.conv.weight"], untrained["backbone.conv1.conv.weight"])
+    capsys.readouterr()
+    assert geoloss(["evaluate", str(out), "--quiet"]) == 0
+    assert "ft: finetune, googlenet, split test" in capsys.readouterr().out
