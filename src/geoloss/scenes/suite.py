@@ -1,0 +1,376 @@
+"""The scene suite: stand-ins for the thesis' datasets (``tab:datasetsizes``), and rendering them.
+
+=================  =========================  ==========================================
+family             scenes                     what they stand in for
+=================  =========================  ==========================================
+``7scenes``        chess fire heads office    the 7 small 7Scenes scenes, their extents,
+                   pumpkin redkitchen stairs  the 7Scenes Kinect (640×480, f = 525 px)
+``university``     uni_office uni_meeting     the University rooms: 6-9 m, rows of
+                   uni_kitchen ...            identical desks and chairs (aliasing)
+``cambridge``      greatcourt kingscollege    outdoor facades and a 500 m street, coarse
+                   oldhospital shopfacade     textures, a video camera
+                   stmaryschurch street
+``uwa``            uwa_lab_plain uwa_lab_rich the thesis' lab, 3.3×2.7×4.6 m, before and
+                                              after adding posters (Exp 0.3 vs 1.1)
+``building``       westwing                   lobby + symmetric hallway + lab (Exp 0.2/0.4)
+=================  =========================  ==========================================
+
+At the ``paper`` profile the train/test counts are the thesis'; ``book`` renders 1/20 of them,
+``smoke`` 1/200 (with minimums), at lower resolutions. Rendering goes through the step cache:
+the output folder is a pure function of (scene spec, profile, seed, :data:`SCENES_VERSION`).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from geoloss.cache import cached_dir
+from geoloss.scenes.builders import Room, build_building_floor, build_outdoor, build_room
+from geoloss.scenes.cameras import Camera, get_camera
+from geoloss.scenes.mesh import Scene
+from geoloss.scenes.trajectories import Trajectory, handheld, survey
+
+__all__ = [
+    "PROFILES",
+    "SCENES",
+    "SCENES_VERSION",
+    "Profile",
+    "SceneSpec",
+    "build_scene",
+    "camera_for",
+    "plan_sequences",
+    "render_scene",
+    "render_sequence",
+    "suite_table",
+]
+
+#: bump when a change of the scene code changes rendered bytes (invalidates cached renders)
+SCENES_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Profile:
+    """How much to render: ``frames`` = thesis count × ``frame_scale`` (at least the minimums),
+    images at ``image_scale[camera]`` times the camera's resolution."""
+
+    name: str
+    frame_scale: float
+    min_train: int
+    min_test: int
+    min_sequence: int
+    image_scale: dict[str, float]
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile("smoke", 1 / 200, 12, 6, 6, {"dslr": 1 / 6, "kinect7scenes": 0.5, "kinect_turtlebot": 0.5}),
+    "book": Profile("book", 1 / 20, 40, 20, 10, {"dslr": 0.25, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0}),
+    "paper": Profile("paper", 1.0, 1, 1, 1, {"dslr": 1.0, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0}),
+}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """One scene of the suite: how to build it, the camera, and the thesis' counts."""
+
+    name: str
+    family: str
+    extents: str  # as printed in tab:datasetsizes (metres)
+    builder: str  # room | outdoor | building
+    params: dict = field(default_factory=dict)
+    camera: str = "kinect7scenes"
+    n_train: int = 1000
+    n_test: int = 500
+    sequences: tuple[int, int] = (1, 1)  # (train, test) sequences at the paper profile
+    speed: float = 0.3  # walking speed of the hand-held camera, m/s
+    survey_first: bool = True  # the first training sequence is a full-coverage survey
+
+
+def _room(name, size, style, richness, ext, n_train, n_test, seqs, **kw) -> SceneSpec:
+    room = dict(size=size, style=style, richness=richness, **kw)
+    return SceneSpec(name, "7scenes", ext, "room", room, "kinect7scenes", n_train, n_test, seqs)
+
+
+def _uni(name, size, style, ext, n_train, n_test, layout="rows", **kw) -> SceneSpec:
+    room = dict(size=size, style=style, richness=0.45, repetition=0.85, layout=layout,
+                windows=2, doors=2, lamps=(3, 2), **kw)
+    return SceneSpec(name, "university", ext, "room", room, "kinect7scenes", n_train, n_test, (2, 1))
+
+
+def _out(name, extent, layout, n_train, n_test) -> SceneSpec:
+    ext = f"{extent[0]:g}×{extent[1]:g}"
+    return SceneSpec(name, "cambridge", ext, "outdoor", {"extent": extent, "layout": layout}, "dslr",
+                     n_train, n_test, (3, 2), speed=1.2, survey_first=False)
+
+
+SCENES: dict[str, SceneSpec] = {s.name: s for s in [
+    _room("chess", (5.0, 2.6, 4.0), "chess", 0.7, "3×2×1", 4000, 2000, (4, 2)),
+    _room("fire", (4.5, 2.6, 3.6), "fire", 0.6, "2.5×1×1", 2000, 2000, (2, 2), floor="wood"),
+    _room("heads", (4.0, 2.5, 3.5), "heads", 0.6, "2×0.5×1", 1000, 1000, (1, 1)),
+    _room("office", (5.0, 2.7, 4.5), "office", 0.8, "2.5×2×1.5", 6000, 4000, (6, 4)),
+    _room("pumpkin", (4.5, 2.6, 4.0), "pumpkin", 0.6, "2.5×2×1", 4000, 2000, (4, 2), floor="tiles"),
+    _room("redkitchen", (6.0, 2.7, 5.0), "kitchen", 0.7, "4×3×1.5", 7000, 5000, (7, 5), floor="tiles", windows=2),
+    _room("stairs", (4.5, 3.2, 5.0), "stairs", 0.4, "2.5×2×1.5", 2000, 1000, (4, 2), floor="wood"),
+    _uni("uni_office", (7.0, 2.8, 4.5), "office", "7×4.5", 2196, 1099),
+    _uni("uni_meeting", (6.5, 2.8, 3.4), "meeting", "6.5×2", 1701, 945),
+    _uni("uni_kitchen", (6.0, 2.8, 7.0), "kitchen", "6×7", 2076, 990, layout="walls"),
+    _uni("uni_conference", (5.5, 2.8, 7.5), "meeting", "5.5×7.5", 1838, 949),
+    _uni("uni_coffee", (6.0, 2.8, 9.0), "kitchen", "6×9", 2071, 959),
+    _out("greatcourt", (95.0, 80.0), "court", 1532, 760),
+    _out("kingscollege", (140.0, 40.0), "facade", 1220, 343),
+    _out("oldhospital", (50.0, 40.0), "court", 895, 182),
+    _out("shopfacade", (35.0, 25.0), "shops", 231, 103),
+    _out("stmaryschurch", (80.0, 60.0), "church", 1487, 530),
+    _out("street", (500.0, 100.0), "street", 3015, 2923),
+    SceneSpec("uwa_lab_plain", "uwa", "3.3×2.7×4.6", "room",
+              dict(size=(3.3, 2.7, 4.6), style="lab", richness=0.0, floor="plain", windows=1, doors=1,
+                   lamps=(1, 2), wall_colour=(228, 228, 224)), "dslr", 2288, 1000, (10, 5)),
+    SceneSpec("uwa_lab_rich", "uwa", "3.3×2.7×4.6", "room",
+              dict(size=(3.3, 2.7, 4.6), style="lab", richness=1.0, floor="carpet", windows=1, doors=1,
+                   lamps=(1, 2), wall_colour=(228, 228, 224)), "dslr", 2288, 1000, (10, 5)),
+    SceneSpec("westwing", "building", "48×9 (floor)", "building", {"hallway_length": 30.0},
+              "dslr", 1500, 600, (3, 3), speed=0.6, survey_first=False),
+]}
+
+
+def _spec(name: str) -> SceneSpec:
+    from geoloss.errors import GeolossError
+
+    if name not in SCENES:
+        raise GeolossError(f"unknown scene {name!r}; `geoloss scenes list` shows the {len(SCENES)} scenes")
+    return SCENES[name]
+
+
+def build_scene(name: str, seed: int = 0) -> Scene:
+    """Build suite scene ``name`` (a pure function of name and seed)."""
+    spec = _spec(name)
+    if spec.builder == "room":
+        params = dict(spec.params)
+        params["size"] = tuple(params["size"])
+        if "lamps" in params:
+            params["lamps"] = tuple(params["lamps"])
+        return build_room(name, Room(**params), seed=seed)
+    if spec.builder == "outdoor":
+        return build_outdoor(name, tuple(spec.params["extent"]), spec.params["layout"], seed=seed)
+    if spec.builder == "building":
+        return build_building_floor(name, seed=seed, **spec.params)
+    raise ValueError(f"unknown builder {spec.builder!r}")
+
+
+def camera_for(name: str, profile: str) -> Camera:
+    """The scene's camera at the profile's resolution."""
+    spec = _spec(name)
+    cam = get_camera(spec.camera)
+    return cam.scaled(_profile(profile).image_scale[cam.name])
+
+
+def _profile(profile: str) -> Profile:
+    from geoloss.errors import GeolossError
+
+    if profile not in PROFILES:
+        raise GeolossError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    return PROFILES[profile]
+
+
+def _counts(spec: SceneSpec, prof: Profile) -> tuple[int, int]:
+    n_tr = max(prof.min_train, round(spec.n_train * prof.frame_scale))
+    n_te = max(prof.min_test, round(spec.n_test * prof.frame_scale))
+    return n_tr, n_te
+
+
+def _split_sizes(total: int, n_seq: int, min_len: int) -> list[int]:
+    n_seq = max(1, min(n_seq, total // max(min_len, 1)))
+    base = [total // n_seq] * n_seq
+    for k in range(total - sum(base)):
+        base[k] += 1
+    return base
+
+
+def plan_sequences(name: str, profile: str, seed: int = 0, scene: Scene | None = None) -> list[dict]:
+    """The sequences to render: ``[{sequence, split, trajectory}]``, numbered from 1.
+
+    Each sequence gets its own generator ``default_rng([seed, sequence])``.
+    """
+    spec, prof = _spec(name), _profile(profile)
+    scene = scene or build_scene(name, seed)
+    n_tr, n_te = _counts(spec, prof)
+    plan = []
+    regions = list(scene.regions.items())
+    k = 0
+    for split, total, n_seq in (("train", n_tr, spec.sequences[0]), ("test", n_te, spec.sequences[1])):
+        for j, length in enumerate(_split_sizes(total, n_seq, prof.min_sequence)):
+            k += 1
+            rng = np.random.default_rng([seed, k])
+            _, region = regions[(k - 1) % len(regions)]
+            if split == "train" and j == 0 and spec.survey_first:
+                traj = survey(region, length, rng)
+            else:
+                traj = handheld(region, length, rng, targets=_targets_in(scene, region), speed=spec.speed)
+            plan.append({"sequence": k, "split": split, "trajectory": traj, "region": regions[(k - 1) % len(regions)][0]})
+    return plan
+
+
+def _targets_in(scene: Scene, region) -> np.ndarray | None:
+    """Look targets near a region (for a building floor: those of the room the camera is in)."""
+    t = scene.look_targets
+    if t is None or len(t) == 0:
+        return None
+    lo, hi = (np.asarray(a, float) for a in region)
+    pad = np.array([3.0, 10.0, 3.0])
+    near = np.all((t >= lo - pad) & (t <= hi + pad), axis=1)
+    return t[near] if near.sum() >= 3 else t
+
+
+def _render_into(folder: Path, scene: Scene, camera: Camera, plan: list[dict], seed: int,
+                 workers: int | None, progress: bool, shadows: bool, depth: bool = True) -> None:
+    from geoloss.datasets import write_7scenes_splits
+    from geoloss.scenes.render import RenderOptions, render_frames
+    from geoloss.scenes.writers import SevenScenesSink
+
+    jobs, starts, index = [], [], 0
+    for item in plan:
+        traj: Trajectory = item["trajectory"]
+        starts.append((index, item["sequence"]))
+        jobs += traj.jobs(index)
+        index += len(traj)
+    sink = SevenScenesSink(str(folder), tuple(starts), depth=depth)
+    it = render_frames(scene, camera, jobs, options=RenderOptions(shadows=shadows), seed=seed,
+                       workers=workers, sink=sink)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, total=len(jobs), desc=f"render {scene.name}", unit="frame")
+    for _ in it:
+        pass
+    write_7scenes_splits(folder, [i["sequence"] for i in plan if i["split"] == "train"],
+                         [i["sequence"] for i in plan if i["split"] == "test"])
+
+
+def _meta(name: str, profile: str, seed: int, camera: Camera, plan: list[dict]) -> dict:
+    spec = _spec(name)
+    return {
+        "scene": name, "family": spec.family, "extents": spec.extents, "profile": profile, "seed": seed,
+        "camera": asdict(camera), "K": camera.K.tolist(),
+        "sequences": [{"sequence": i["sequence"], "split": i["split"], "kind": i["trajectory"].kind,
+                       "region": i["region"], "frames": len(i["trajectory"])} for i in plan],
+        "version": SCENES_VERSION,
+    }
+
+
+def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Path | None = None,
+                 workers: int | None = None, progress: bool = False, shadows: bool = True,
+                 mesh: bool = True, overwrite: bool = False) -> Path:
+    """Render suite scene ``name`` at ``profile`` into the step cache; returns the folder.
+
+    The folder is a 7Scenes-layout scene (``seq-XX/frame-XXXXXX.{color.png,depth.png,pose.txt}``,
+    ``TrainSplit.txt``, ``TestSplit.txt``) plus ``scene.json`` (camera, sequences) and, with
+    ``mesh``, ``mesh.ply``. With ``out`` the result is also copied to ``out`` (replacing it).
+    """
+    spec, prof = _spec(name), _profile(profile)
+    config = {"scene": asdict(spec), "profile": asdict(prof), "seed": int(seed), "shadows": bool(shadows),
+              "mesh": bool(mesh), "version": SCENES_VERSION}
+
+    def build(folder: Path) -> None:
+        scene = build_scene(name, seed)
+        camera = camera_for(name, profile)
+        plan = plan_sequences(name, profile, seed, scene)
+        _render_into(folder, scene, camera, plan, seed, workers, progress, shadows)
+        (folder / "scene.json").write_text(json.dumps(_meta(name, profile, seed, camera, plan), indent=1))
+        if mesh:
+            from geoloss.scenes.writers import write_mesh_ply
+
+            write_mesh_ply(folder / "mesh.ply", scene)
+
+    path = cached_dir("scenes", config, build, name=f"{name}-{profile}", overwrite=overwrite)
+    if out is not None:
+        out = Path(out)
+        if out.exists():
+            shutil.rmtree(out)
+        shutil.copytree(path, out)
+        return out
+    return path
+
+
+def render_sequence(name: str, n_frames: int, kind: str = "survey", seed: int = 0,
+                    camera_scale: float | None = None, turns: float = 2.0, video: bool = False,
+                    workers: int | None = None, progress: bool = False, shadows: bool = True) -> Path:
+    """One sequence of ``n_frames`` of scene ``name`` as ``images/frame-XXXXXX.png`` plus
+    ``poses.csv`` (image, px..qz) and ``camera.json`` — the input of an SfM run; cached.
+
+    ``kind``: ``survey`` (full coverage, ``turns`` turns) or ``handheld``. ``camera_scale``
+    defaults to the ``book`` profile's resolution for the scene's camera. ``video`` also writes
+    ``video.mp4`` (10 fps: the kept frames of 50 fps video, every 5th).
+    """
+    spec = _spec(name)
+    cam0 = get_camera(spec.camera)
+    scale = PROFILES["book"].image_scale[cam0.name] if camera_scale is None else float(camera_scale)
+    camera = cam0.scaled(scale)
+    config = {"scene": asdict(spec), "n": int(n_frames), "kind": kind, "seed": int(seed), "scale": scale,
+              "turns": turns, "video": video, "shadows": shadows, "version": SCENES_VERSION}
+
+    def build(folder: Path) -> None:
+        from PIL import Image
+
+        from geoloss.scenes.render import RenderOptions, render_frames
+
+        scene = build_scene(name, seed)
+        region = scene.camera_region
+        rng = np.random.default_rng([seed, 1000])
+        if kind == "survey":
+            traj = survey(region, n_frames, rng, turns=turns)
+        elif kind == "handheld":
+            traj = handheld(region, n_frames, rng, targets=_targets_in(scene, region), speed=spec.speed)
+        else:
+            raise ValueError(f"unknown sequence kind {kind!r}")
+        (folder / "images").mkdir()
+        sink = _PngSink(str(folder / "images"))
+        it = render_frames(scene, camera, traj.jobs(), options=RenderOptions(shadows=shadows), seed=seed,
+                           workers=workers, sink=sink)
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(it, total=len(traj), desc=f"render {name}", unit="frame")
+        rows = ["image,px,py,pz,qw,qx,qy,qz"]
+        for i, fname in enumerate(it):
+            rows.append(",".join([fname] + [f"{v:.9g}" for v in (*traj.p[i], *traj.q[i])]))
+        (folder / "poses.csv").write_text("\n".join(rows) + "\n")
+        (folder / "camera.json").write_text(json.dumps({"camera": asdict(camera), "K": camera.K.tolist()}, indent=1))
+        if video:
+            from geoloss.scenes.writers import write_video
+
+            files = sorted((folder / "images").glob("*.png"))
+            write_video(folder / "video.mp4", (np.asarray(Image.open(f)) for f in files), fps=10.0)
+
+    return cached_dir("scene_sequences", config, build, name=f"{name}-{kind}-{n_frames}")
+
+
+@dataclass(frozen=True)
+class _PngSink:
+    folder: str
+
+    def __call__(self, frame) -> str:
+        from PIL import Image
+
+        name = f"frame-{frame.index:06d}.png"
+        Image.fromarray(frame.rgb).save(Path(self.folder) / name)
+        return name
+
+
+def suite_table(profile: str | None = None) -> list[dict]:
+    """One row per scene: family, extents, the thesis' counts and (with ``profile``) the rendered ones."""
+    rows = []
+    for s in SCENES.values():
+        row = {"scene": s.name, "family": s.family, "extents_m": s.extents, "camera": s.camera,
+               "train_paper": s.n_train, "test_paper": s.n_test}
+        if profile is not None:
+            n_tr, n_te = _counts(s, _profile(profile))
+            cam = camera_for(s.name, profile)
+            row.update({f"train_{profile}": n_tr, f"test_{profile}": n_te, "resolution": f"{cam.width}×{cam.height}"})
+        rows.append(row)
+    return rows
+
+
