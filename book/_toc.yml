@@ -5,3 +5,7 @@ parts:
   - caption: Data
     chapters:
       - file: chapters/datasets
+  - caption: Pose regression
+    chapters:
+      - file: chapters/2.1-loss-formulations
+      - file: chapters/2.2-hyperparameters

@@ -14,6 +14,7 @@ import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
 from geoloss import evaluate as ev  # noqa: E402
+from geoloss import viz  # noqa: E402
 from geoloss.train import FeatureSet  # noqa: E402
 
 torch.set_num_threads(1)
@@ -102,7 +103,7 @@ def test_cumulative_histogram():
 
 def test_plot_cumulative_errors():
     runs = {"posenet": errors_df(POS, ROT), "proposed": errors_df([0.01, 0.02, 0.2], [1, 2, 3])}
-    ax = ev.plot_cumulative_errors(runs, kind="position")
+    ax = viz.plot_cumulative_errors(runs, kind="position")
     assert ax.get_xlabel() == "position error (m)" and ax.get_ylabel() == "fraction of frames"
     dotted = [ln for ln in ax.lines if ln.get_linestyle() == ":"]
     assert sorted(ln.get_xdata()[0] for ln in dotted) == pytest.approx([0.02, 0.06])
@@ -114,7 +115,7 @@ def test_plot_cumulative_errors():
                       if x <= ax.get_xlim()[1]) for ln in curves)
     assert tops == pytest.approx([5 / 6, 1.0])
     _, ax2 = plt.subplots()
-    assert ev.plot_cumulative_errors(runs, "rotation", ax=ax2) is ax2
+    assert viz.plot_cumulative_errors(runs, "rotation", ax=ax2) is ax2
     assert ax2.get_xlabel() == "rotation error (°)"
     plt.close("all")
 

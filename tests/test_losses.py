@@ -277,3 +277,21 @@ def test_learned_weighting():
     # ∂L/∂s_x = 1 − L_x e^{−s_x} = −4.9; ∂L/∂s_q = 1 − L_q e^{3}
     assert lw.s_x.grad.item() == pytest.approx(1 - 5.9, rel=1e-6)
     assert lw.s_q.grad.item() == pytest.approx(1 - 2.5 * math.exp(3), rel=1e-5)
+
+
+def test_gamma_weighs_the_geometric_terms_of_the_proposed_loss():
+    import torch
+
+    from geoloss import losses
+
+    torch.manual_seed(0)
+    p_hat = [torch.randn(4, 3, dtype=torch.float64) for _ in range(3)]
+    q_hat = [torch.randn(4, 4, dtype=torch.float64) for _ in range(3)]
+    p = torch.randn(4, 3, dtype=torch.float64)
+    q = torch.nn.functional.normalize(torch.randn(4, 4, dtype=torch.float64), dim=1)
+    _, base = losses.get(6)(p_hat, q_hat, p, q)
+    total, terms = losses.get(6, gamma=(2.0, 0.5))(p_hat, q_hat, p, q)
+    assert torch.allclose(terms["d2_theta"], 2.0 * base["d2_theta"])
+    assert torch.allclose(terms["d"], 0.5 * base["d"])
+    assert torch.allclose(terms["rotation_3"], base["rotation_3"])
+    assert torch.allclose(total, sum(terms.values()))

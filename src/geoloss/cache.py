@@ -76,6 +76,7 @@ def cached_dir(
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=final.parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700 folders; give the usual mode
     try:
         build(tmp)
         manifest = {"step": step, "config": config, "key": key}

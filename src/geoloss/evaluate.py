@@ -28,7 +28,6 @@ from geoloss import geometry
 if TYPE_CHECKING:
     import pandas as pd
     import torch
-    from matplotlib.axes import Axes
 
 __all__ = [
     "ERROR_COLUMNS",
@@ -37,7 +36,6 @@ __all__ = [
     "errors",
     "latency",
     "peak_memory",
-    "plot_cumulative_errors",
     "predict",
     "summary",
     "summary_table",
@@ -234,46 +232,6 @@ def _column(kind: str) -> str:
     if kind not in _KINDS:
         raise ValueError(f"kind must be 'position' or 'rotation', got {kind!r}")
     return _KINDS[kind]
-
-
-def plot_cumulative_errors(errors_by_method: Mapping[str, pd.DataFrame], kind: str = "position",
-                           ax: Axes | None = None) -> Axes:
-    """Cumulative histograms (seaborn ``ecdfplot``) of one error per method, medians dotted.
-
-    Each method's curve is the fraction of *all* its frames with an error ≤ x (failed frames
-    count, as an error beyond the axis); its median is a dotted vertical line of the same
-    colour. x: position error (m) or rotation error (°); y: fraction of frames.
-    """
-    import matplotlib.pyplot as plt
-    import pandas as pd
-    import seaborn as sns
-
-    column = _column(kind)
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5, 3.5))
-    names = list(errors_by_method)
-    palette = dict(zip(names, sns.color_palette(n_colors=max(len(names), 1)), strict=False))
-    values = {name: _error_arrays(df)[0 if column == ERROR_COLUMNS[0] else 1]
-              for name, df in errors_by_method.items()}
-    finite = np.concatenate([v[np.isfinite(v)] for v in values.values()] or [np.zeros(0)])
-    x_max = float(finite.max()) * 1.05 if finite.size and finite.max() > 0 else 1.0
-    beyond = x_max * 1e3  # failures: on the curve's denominator, off the axis
-    long = pd.DataFrame({
-        "method": np.concatenate([[name] * len(v) for name, v in values.items()] or [[]]),
-        "error": np.concatenate([np.where(np.isfinite(v), v, beyond) for v in values.values()]
-                                or [np.zeros(0)]),
-    })
-    if len(long):
-        sns.ecdfplot(data=long, x="error", hue="method", hue_order=names, palette=palette, ax=ax)
-    for name, v in values.items():
-        median = float(np.median(v)) if len(v) else math.nan
-        if np.isfinite(median):
-            ax.axvline(median, color=palette[name], linestyle=":", linewidth=1.2)
-    ax.set_xlim(0.0, x_max)
-    ax.set_ylim(0.0, 1.02)
-    ax.set_xlabel(_AXIS_LABELS[kind])
-    ax.set_ylabel("fraction of frames")
-    return ax
 
 
 # --- timing and memory ---------------------------------------------------------------------------

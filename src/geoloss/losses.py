@@ -351,53 +351,63 @@ def loss_4(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
 
 def _proposed(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
               rotation_factor: float, beta: Sequence[float], theta: str, reduction: str,
-              normalize_q: bool) -> tuple[Tensor, Terms]:
+              normalize_q: bool, gamma: Sequence[float] = (1.0, 1.0)) -> tuple[Tensor, Terms]:
     p_hat, q_hat = _as_list(p_hat), _as_list(q_hat)
     _check(p_hat, q_hat, p, q, reduction, theta)
+    geometric = _geometric_terms(p_hat, q_hat, p, q, theta=theta, reduction=reduction,
+                                 d2_theta=True, distance=True)
+    if len(gamma) != 2:
+        raise ValueError(f"gamma weighs (‖d‖²(1 − cos θ), ‖d‖): two numbers, got {gamma!r}")
+    if tuple(gamma) != (1.0, 1.0):  # the geometric weights of Experiment 2.2's grid
+        geometric = {"d2_theta": gamma[0] * geometric["d2_theta"], "d": gamma[1] * geometric["d"]}
     return _total({**_rotation_terms(q_hat, q, beta, rotation_factor, reduction, normalize_q),
-                   **_geometric_terms(p_hat, q_hat, p, q, theta=theta, reduction=reduction,
-                                      d2_theta=True, distance=True)})
+                   **geometric})
 
 
 def loss_5(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
            rotation_factor: float = 1.0, beta: Sequence[float] = BETA, theta: str = "view",
-           reduction: str = "batch_norm", normalize_q: bool = False) -> tuple[Tensor, Terms]:
+           reduction: str = "batch_norm", normalize_q: bool = False,
+           gamma: Sequence[float] = (1.0, 1.0)) -> tuple[Tensor, Terms]:
     """ID 5: L = Σ_i β_i‖q̂_i − q‖ + ‖d‖²·(1 − cos θ) + ‖d‖.
 
     No ω_i‖p̂_i − p‖ terms: the auxiliary regressors' positions p̂_1, p̂_2 get no loss (the table
     uses only d = p̂_3 − p). Thesis (line 835): 0.28 m, 7.50°.
     """
     return _proposed(p_hat, q_hat, p, q, rotation_factor=rotation_factor, beta=beta,
-                     theta=theta, reduction=reduction, normalize_q=normalize_q)
+                     theta=theta, reduction=reduction, normalize_q=normalize_q, gamma=gamma)
 
 
 def loss_6(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
            rotation_factor: float = 1.5, beta: Sequence[float] = BETA, theta: str = "view",
-           reduction: str = "batch_norm", normalize_q: bool = False) -> tuple[Tensor, Terms]:
+           reduction: str = "batch_norm", normalize_q: bool = False,
+           gamma: Sequence[float] = (1.0, 1.0)) -> tuple[Tensor, Terms]:
     """ID 6, the proposed loss (eq. ``lossterm``): L = 1.5·Σ_i β_i‖q̂_i − q‖ + ‖d‖²(1 − cos θ) + ‖d‖.
 
-    ``rotation_factor`` is the 1.5 (the grid of Experiment 2.2). As in ID 5, p̂_1 and p̂_2 get no
-    loss. ID 6* is the same loss trained longer. Thesis (lines 836-837): 0.30 m, 7.04°
+    ``rotation_factor`` is the 1.5 (the grid of Experiment 2.2); ``gamma = (γ_θ, γ_d)`` weighs the
+    geometric terms, γ_θ‖d‖²(1 − cos θ) + γ_d‖d‖ (both 1 in the thesis; Experiment 2.2's grid of
+    "geometric weights"). As in ID 5, p̂_1 and p̂_2 get no loss. ID 6* is the same loss trained longer. Thesis (lines 836-837): 0.30 m, 7.04°
     (6*: 0.33 m, 7.25°).
     """
     return _proposed(p_hat, q_hat, p, q, rotation_factor=rotation_factor, beta=beta,
-                     theta=theta, reduction=reduction, normalize_q=normalize_q)
+                     theta=theta, reduction=reduction, normalize_q=normalize_q, gamma=gamma)
 
 
 def loss_7(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
            rotation_factor: float = 1.2, beta: Sequence[float] = BETA, theta: str = "view",
-           reduction: str = "batch_norm", normalize_q: bool = False) -> tuple[Tensor, Terms]:
+           reduction: str = "batch_norm", normalize_q: bool = False,
+           gamma: Sequence[float] = (1.0, 1.0)) -> tuple[Tensor, Terms]:
     """ID 7: L = 1.2·Σ_i β_i‖q̂_i − q‖ + ‖d‖²(1 − cos θ) + ‖d‖.  Thesis (line 838): 0.29 m, 7.71°."""
     return _proposed(p_hat, q_hat, p, q, rotation_factor=rotation_factor, beta=beta,
-                     theta=theta, reduction=reduction, normalize_q=normalize_q)
+                     theta=theta, reduction=reduction, normalize_q=normalize_q, gamma=gamma)
 
 
 def loss_8(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *,
            rotation_factor: float = 1.8, beta: Sequence[float] = BETA, theta: str = "view",
-           reduction: str = "batch_norm", normalize_q: bool = False) -> tuple[Tensor, Terms]:
+           reduction: str = "batch_norm", normalize_q: bool = False,
+           gamma: Sequence[float] = (1.0, 1.0)) -> tuple[Tensor, Terms]:
     """ID 8: L = 1.8·Σ_i β_i‖q̂_i − q‖ + ‖d‖²(1 − cos θ) + ‖d‖.  Thesis (line 839): 0.29 m, 7.70°."""
     return _proposed(p_hat, q_hat, p, q, rotation_factor=rotation_factor, beta=beta,
-                     theta=theta, reduction=reduction, normalize_q=normalize_q)
+                     theta=theta, reduction=reduction, normalize_q=normalize_q, gamma=gamma)
 
 
 def loss_9(p_hat: PoseList, q_hat: PoseList, p: Tensor, q: Tensor, *, theta: str = "view",
@@ -499,3 +509,15 @@ class LearnedWeighting(nn.Module):
                  "rotation": L_q * torch.exp(-self.s_q) + self.s_q}
         total = terms["position"] + terms["rotation"]
         return total, {**terms, "L_x": L_x.detach(), "L_q": L_q.detach()}
+
+
+def formulation_table():
+    """``tab:lossforms`` as a DataFrame: ID, formula, what it adds, the thesis' Chess medians."""
+    import pandas as pd
+
+    return pd.DataFrame([
+        {"ID": i.loss_id, "formula": i.formula, "description": i.description,
+         "thesis_position_m": i.chess_median_m, "thesis_rotation_deg": i.chess_median_deg,
+         "iterations": i.iterations}
+        for i in IDS.values()
+    ])

@@ -1,0 +1,291 @@
+"""Experiment runners behind the chapters: many training runs, cached, and their statistics.
+
+A *run* trains PoseNet-style heads (the CPU regime, :func:`geoloss.features.train_heads`) with
+one loss configuration and one seed, then evaluates on the test split. Each run is a step of the
+cache (``"loss-runs"``) keyed by the dataset's images, the loss, the seed and the training
+settings, so a chapter re-executed after a prose change trains nothing, and a changed cell of a
+grid trains only that cell. A cached run keeps its per-frame test errors, its training log and
+its summary; the checkpoint (~80 MB of weights and Adam state) is not kept.
+
+The thesis reports single runs; here every cell has several seeds and the chapters report the
+mean with a 95 % t-interval, and paired differences across seeds (:func:`paired_comparison`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from geoloss.cache import cached_dir
+from geoloss.losses import BETA, OMEGA
+
+METRICS = ("median_position_m", "median_rotation_deg")
+
+
+@dataclass(frozen=True)
+class HeadsSettings:
+    """Training settings shared by every run of a study (the ``book`` profile's CPU regime)."""
+
+    iterations: int = 300
+    batch_size: int = 75
+    lr: float = 1e-4
+    backbone: str = "efficientnet-lite0"
+    short_side: int = 256
+    crop: int = 224
+    n_crops: int = 1
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: a loss ID, its options, a seed."""
+
+    loss_id: str
+    seed: int = 0
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def label(self) -> str:
+        opts = ", ".join(f"{k}={v}" for k, v in sorted(self.options.items()))
+        return f"ID {self.loss_id}" + (f" ({opts})" if opts else "")
+
+
+def _table(dataset: str | Path) -> pd.DataFrame:
+    from geoloss import datasets
+
+    return datasets.read_dataset(dataset)
+
+
+def _images_fingerprint(table: pd.DataFrame) -> list:
+    rows = []
+    for path, split in zip(table["image"], table["split"], strict=True):
+        stat = Path(path).stat()
+        rows.append([str(path), split, stat.st_size, int(stat.st_mtime_ns)])
+    return rows
+
+
+def iterations(spec: RunSpec, settings: HeadsSettings) -> int:
+    """Steps of a run: ``settings.iterations`` scaled like the thesis' (ID 6* trains 45 000
+    instead of 30 000 iterations, so 1.5× as long)."""
+    from geoloss import losses
+
+    return round(settings.iterations * losses.IDS[spec.loss_id].iterations / 30_000)
+
+
+def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = HeadsSettings(),
+              progress: bool = False) -> Path:
+    """Train and evaluate one run (cached); returns its folder.
+
+    The folder holds ``errors.csv`` (per test frame: position_error_m, rotation_error_deg,
+    failed), ``summary.json`` (:func:`geoloss.evaluate.summary` plus the run's spec) and the
+    trainer's ``log.jsonl``.
+    """
+    table = _table(dataset)
+    config = {"images": _images_fingerprint(table), "spec": asdict(spec),
+              "settings": asdict(settings), "version": 1}
+
+    def build(folder: Path) -> None:
+        import torch
+
+        from geoloss import evaluate, features
+        from geoloss.train import TrainConfig
+
+        train_config = TrainConfig(
+            loss_id=spec.loss_id, loss_options=dict(spec.options), iterations=iterations(spec, settings),
+            batch_size=settings.batch_size, lr=settings.lr, seed=spec.seed,
+            checkpoint_every=iterations(spec, settings), device="cpu")
+        model = features.build_model(settings.backbone, seed=spec.seed)
+        checkpoint = features.train_heads(
+            model, table, None, train_config, folder, short_side=settings.short_side,
+            crop=settings.crop, n_crops=settings.n_crops, progress=progress)
+        test = features.extract_features(model, table, "test", settings.short_side,
+                                         settings.crop, progress=progress)
+        with torch.no_grad():
+            predictions = evaluate.predict(features.HeadModel(model).eval(), test)
+        predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
+            folder / "errors.csv", index=False)
+        summary = evaluate.summary(predictions).to_dict()
+        summary.update({"loss_id": spec.loss_id, "seed": spec.seed, **dict(spec.options)})
+        (folder / "summary.json").write_text(json.dumps(summary, indent=1))
+        Path(checkpoint).unlink(missing_ok=True)  # the weights are not needed again
+
+    name = f"{Path(dataset).name}-loss{spec.loss_id.replace('*', 'star')}-seed{spec.seed}"
+    return cached_dir("loss-runs", config, build, name=name)
+
+
+def run_study(dataset: str | Path, specs: Iterable[RunSpec],
+              settings: HeadsSettings = HeadsSettings(), progress: bool = True) -> pd.DataFrame:
+    """Every run of ``specs`` (cached ones are read, not retrained) → one row per run.
+
+    Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the spec's label
+    without the seed) and ``folder``.
+    """
+    from tqdm.auto import tqdm
+
+    specs = list(specs)
+    rows = []
+    for spec in tqdm(specs, desc="runs", unit="run", disable=not progress):
+        folder = run_heads(dataset, spec, settings)
+        row = json.loads((folder / "summary.json").read_text())
+        row["cell"] = spec.label()
+        row["folder"] = str(folder)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def run_errors(results: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """Per-frame test errors of each run, keyed by the row's index."""
+    return {idx: pd.read_csv(Path(folder) / "errors.csv")
+            for idx, folder in results["folder"].items()}
+
+
+def pooled_errors(results: pd.DataFrame, by: str | list[str]) -> dict[str, pd.DataFrame]:
+    """Per-frame errors of all seeds of each group (for cumulative histograms)."""
+    errors = run_errors(results)
+    out = {}
+    for key, group in results.groupby(by, sort=False):
+        label = key if isinstance(key, str) else ", ".join(map(str, np.atleast_1d(key)))
+        out[f"ID {label}"] = pd.concat([errors[i] for i in group.index], ignore_index=True)
+    return out
+
+
+def t_interval(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float]:
+    """Mean and the half-width of its ``confidence`` Student-t interval (NaN for n < 2)."""
+    from scipy import stats
+
+    x = np.asarray(list(values), dtype=float)
+    x = x[np.isfinite(x)]
+    if len(x) < 2:
+        return (float(x.mean()) if len(x) else math.nan), math.nan
+    half = stats.t.ppf(0.5 + confidence / 2, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
+    return float(x.mean()), float(half)
+
+
+def aggregate(results: pd.DataFrame, by: str | list[str],
+              metrics: Iterable[str] = METRICS) -> pd.DataFrame:
+    """Mean ± 95 % interval over seeds of each metric, per group: columns ``<metric>_mean``,
+    ``<metric>_ci95`` (half-width), and ``n_seeds``."""
+    rows = []
+    for key, group in results.groupby(by, sort=False, dropna=False):
+        row = dict(zip([by] if isinstance(by, str) else by, np.atleast_1d(key), strict=True))
+        for metric in metrics:
+            row[f"{metric}_mean"], row[f"{metric}_ci95"] = t_interval(group[metric])
+        row["n_seeds"] = len(group)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paired_comparison(results: pd.DataFrame, a: str, b: str, key: str = "loss_id",
+                      metrics: Iterable[str] = METRICS) -> pd.DataFrame:
+    """Run ``a`` minus run ``b`` of the same seed, per metric: mean difference, its 95 % interval,
+    the paired t-test's p-value and how many seeds ``a`` won (smaller error)."""
+    from scipy import stats
+
+    left = results[results[key] == a].set_index("seed")
+    right = results[results[key] == b].set_index("seed")
+    seeds = left.index.intersection(right.index)
+    rows = []
+    for metric in metrics:
+        diff = (left.loc[seeds, metric] - right.loc[seeds, metric]).to_numpy(float)
+        mean, half = t_interval(diff)
+        p = float(stats.ttest_rel(left.loc[seeds, metric], right.loc[seeds, metric]).pvalue) \
+            if len(seeds) > 1 else math.nan
+        rows.append({"metric": metric, "a": a, "b": b, "n_seeds": len(seeds),
+                     "mean_difference": mean, "ci95": half, "p_value": p,
+                     "a_wins": int(np.sum(diff < 0))})
+    return pd.DataFrame(rows)
+
+
+def verdict(comparison: pd.DataFrame) -> str:
+    """One plain sentence per metric on whether ``a`` beats ``b`` (the interval excludes 0)."""
+    sentences = []
+    for row in comparison.itertuples(index=False):
+        unit = "m" if row.metric.endswith("_m") else "°"
+        what = "position" if "position" in row.metric else "rotation"
+        lo, hi = row.mean_difference - row.ci95, row.mean_difference + row.ci95
+        if not math.isfinite(row.ci95):
+            judgement = "cannot be judged (fewer than two paired seeds)"
+        elif hi < 0:
+            judgement = f"ID {row.a} is better"
+        elif lo > 0:
+            judgement = f"ID {row.a} is worse"
+        else:
+            judgement = "no significant difference"
+        sentences.append(
+            f"**Median {what} error**, ID {row.a} − ID {row.b}: {row.mean_difference:+.3g} {unit} "
+            f"(95 % CI {lo:+.3g} … {hi:+.3g}; {row.a_wins} of {row.n_seeds} seeds won by "
+            f"ID {row.a}): **{judgement}**.")
+    return "\n\n".join(sentences)
+
+
+def with_thesis(aggregated: pd.DataFrame) -> pd.DataFrame:
+    """Put the thesis' Chess medians (``tab:lossforms``) beside aggregated results per loss ID."""
+    from geoloss import losses
+
+    out = aggregated.copy()
+    out.insert(1, "thesis_position_m", out["loss_id"].map(lambda i: losses.IDS[i].chess_median_m))
+    out.insert(2, "thesis_rotation_deg",
+               out["loss_id"].map(lambda i: losses.IDS[i].chess_median_deg))
+    return out
+
+
+def compare_option(default_runs: pd.DataFrame, other_runs: pd.DataFrame, option: str,
+                   default: Any, ids: Iterable[str]) -> pd.DataFrame:
+    """Aggregates of the same IDs trained with ``option`` at its ``default`` and another value,
+    side by side (rows: loss ID × option value)."""
+    ids = list(ids)
+    left = default_runs[default_runs["loss_id"].isin(ids)].copy()
+    left[option] = default if option not in left or left[option].isna().all() else left[option]
+    left[option] = left[option].fillna(default)
+    both = pd.concat([left, other_runs], ignore_index=True)
+    both["loss_id"] = pd.Categorical(both["loss_id"], categories=ids, ordered=True)
+    out = aggregate(both.sort_values(["loss_id", option], kind="stable"), ["loss_id", option])
+    out["loss_id"] = out["loss_id"].astype(str)
+    return out
+
+
+def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1.5, 1.8),
+                        scales: Iterable[float] = (0.5, 2.0)) -> list[RunSpec]:
+    """Experiment 2.2's grid around the proposed loss, one axis at a time (× every seed):
+
+    * the rotation factor of ID 6 (1.2, 1.5, 1.8 = IDs 7, 6, 8);
+    * the geometric weights γ = (γ_θ, γ_d) of ‖d‖²(1 − cos θ) and ‖d‖, each scaled by ``scales``;
+    * PoseNet's default (ID 0) with its position weights ω and rotation weights β scaled.
+    """
+    ids = {1.2: "7", 1.5: "6", 1.8: "8"}
+    specs = []
+    for seed in seeds:
+        for f in factors:
+            specs.append(RunSpec(ids[f], seed) if f in ids
+                         else RunSpec("6", seed, {"rotation_factor": f}))
+        for k in scales:
+            specs.append(RunSpec("6", seed, {"gamma": (k, 1.0)}))
+            specs.append(RunSpec("6", seed, {"gamma": (1.0, k)}))
+        specs.append(RunSpec("0", seed))
+        for k in scales:
+            specs.append(RunSpec("0", seed, {"omega": tuple(k * w for w in OMEGA)}))
+            specs.append(RunSpec("0", seed, {"beta": tuple(k * b for b in BETA)}))
+    return specs
+
+
+def resolve_dataset(scene: str, profile: str, seed: int = 0) -> Path:
+    """A chapter's ``scene`` parameter as a dataset folder: a suite scene is rendered at
+    ``profile`` (cached); anything else is a path, relative ones under the data root."""
+    from geoloss.errors import DataError
+    from geoloss.paths import data_root
+    from geoloss.scenes import suite
+
+    if scene in suite.SCENES:
+        return suite.render_scene(scene, profile, seed)
+    path = Path(scene).expanduser()
+    path = path if path.is_absolute() else data_root() / path
+    if not path.exists():
+        raise DataError(f"no such scene or dataset folder (fetch it with `geoloss datasets "
+                        f"fetch`, or render a suite scene: {', '.join(sorted(suite.SCENES))})",
+                        path=path)
+    return path

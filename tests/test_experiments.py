@@ -1,0 +1,73 @@
+"""Statistics over seeds and the cached training runs behind chapters 2.1 and 2.2."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from geoloss import experiments as ex
+
+
+def test_t_interval_matches_hand_computation():
+    mean, half = ex.t_interval([1.0, 2.0, 3.0])
+    # s = 1, n = 3, t_{0.975, 2} = 4.3027
+    assert mean == pytest.approx(2.0)
+    assert half == pytest.approx(4.302653 / np.sqrt(3), rel=1e-5)
+    assert np.isnan(ex.t_interval([5.0])[1])
+
+
+def results_frame():
+    rows = []
+    for seed, (a, b) in enumerate([(0.30, 0.40), (0.32, 0.41), (0.29, 0.38)]):
+        rows.append({"loss_id": "6", "seed": seed, "median_position_m": a, "median_rotation_deg": 7.0 + seed})
+        rows.append({"loss_id": "0", "seed": seed, "median_position_m": b, "median_rotation_deg": 7.0 + seed})
+    return pd.DataFrame(rows)
+
+
+def test_paired_comparison_and_verdict():
+    comparison = ex.paired_comparison(results_frame(), "6", "0")
+    pos = comparison.set_index("metric").loc["median_position_m"]
+    assert pos.mean_difference == pytest.approx(-0.0933333, rel=1e-5)
+    assert pos.a_wins == 3 and pos.n_seeds == 3
+    assert pos.p_value < 0.05
+    text = ex.verdict(comparison)
+    assert "ID 6 is better" in text  # position: every seed improved
+    assert "no significant difference" in text  # rotation: identical
+
+
+def test_aggregate_groups_and_counts_seeds():
+    agg = ex.aggregate(results_frame(), "loss_id").set_index("loss_id")
+    assert agg.loc["6", "n_seeds"] == 3
+    assert agg.loc["0", "median_position_m_mean"] == pytest.approx(0.3966667, rel=1e-5)
+
+
+def test_hyperparameter_grid_reuses_the_ids_of_the_rotation_factor():
+    specs = ex.hyperparameter_grid([0], factors=(1.2, 1.5, 1.8), scales=(2.0,))
+    ids = [s.loss_id for s in specs]
+    assert ids[:3] == ["7", "6", "8"]
+    assert ex.RunSpec("6", 0, {"gamma": (2.0, 1.0)}) in specs
+    assert len(specs) == 3 + 2 + 1 + 2
+
+
+def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
+    from geoloss import datasets
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    rng = np.random.default_rng(0)
+    root = tmp_path / "scene"
+    for seq in (1, 2):
+        for i in range(4):
+            rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+            datasets.write_7scenes_frame(root, seq, i, rgb, rng.normal(size=3), np.array([1.0, 0, 0, 0]))
+    datasets.write_7scenes_splits(root, [1], [2])
+    settings = ex.HeadsSettings(iterations=3, batch_size=4, short_side=40, crop=32)
+    results = ex.run_study(root, [ex.RunSpec("6", 0), ex.RunSpec("6*", 0)], settings, progress=False)
+    assert list(results.loss_id) == ["6", "6*"]
+    assert (results.n_frames == 4).all()
+    errors = ex.run_errors(results)
+    assert len(errors[0]) == 4 and {"position_error_m", "rotation_error_deg"} <= set(errors[0])
+    logs = [len((ex.Path(f) / "log.jsonl").read_text().splitlines()) for f in results.folder]
+    assert logs == [3, round(3 * 1.5)]  # ID 6* trains 1.5× as long
+    assert not (ex.Path(results.folder[0]) / "checkpoint.pt").exists()
+    again = ex.run_study(root, [ex.RunSpec("6", 0)], settings, progress=False)
+    assert again.folder[0] == results.folder[0]  # cached: not retrained
+
