@@ -2,4 +2,8 @@
 # Every notebook also receives `profile: smoke`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
-  datasets: {}
+  datasets:
+    suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
+  0.2-building-photogrammetry: {}
+  0.3-room-photogrammetry-plain: {}
+  1.1-room-photogrammetry-rich: {}

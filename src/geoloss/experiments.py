@@ -289,3 +289,16 @@ def resolve_dataset(scene: str, profile: str, seed: int = 0) -> Path:
                         f"fetch`, or render a suite scene: {', '.join(sorted(suite.SCENES))})",
                         path=path)
     return path
+
+
+def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0,
+                 progress: bool = True) -> dict[str, Path]:
+    """Render the synthetic suite (or ``names`` of it) at ``profile`` through the step cache;
+    returns ``{"synthetic/<name>": folder}`` (what :func:`geoloss.tables.dataset_sizes` takes)."""
+    from tqdm.auto import tqdm
+
+    from geoloss.scenes import suite
+
+    names = list(names) if names is not None else list(suite.SCENES)
+    return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
+            for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}

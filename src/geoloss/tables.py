@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import pandas as pd
@@ -40,12 +41,14 @@ def thesis_scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
     return None
 
 
-def dataset_sizes(root: str | Path | None = None) -> pd.DataFrame:
+def dataset_sizes(root: str | Path | None = None,
+                  extra: Mapping[str, str | Path] | None = None) -> pd.DataFrame:
     """``tab:datasetsizes`` recomputed for the datasets present under ``root``, beside the thesis.
 
     Ours: the extents of the camera positions (max − min per axis, metres), the numbers of
     training and test images. One row per thesis scene (ours empty where absent) plus one per
-    present dataset that the thesis does not have.
+    present dataset that the thesis does not have. ``extra`` adds datasets that live elsewhere
+    (e.g. the rendered synthetic suite in the step cache): ``{"synthetic/chess": path}``.
     """
     from geoloss import datasets
 
@@ -54,13 +57,17 @@ def dataset_sizes(root: str | Path | None = None) -> pd.DataFrame:
                  "n_test": "thesis_n_test"}
     )
     ours = []
-    for row in datasets.discover(root).itertuples(index=False):
-        summary = datasets.summarize(datasets.read_dataset(row.path))
-        match = thesis_scene_for(row.dataset, row.scene)
+    found = [(r.dataset, r.scene, r.path) for r in datasets.discover(root).itertuples(index=False)]
+    for source, path in (extra or {}).items():
+        dataset, _, scene = source.partition("/")
+        found.append((dataset, scene, path))
+    for dataset, scene, path in found:
+        summary = datasets.summarize(datasets.read_dataset(path))
+        match = thesis_scene_for(dataset, scene)
         ours.append({
-            "dataset": match[0] if match else row.dataset,
-            "scene": match[1] if match else row.scene,
-            "source": f"{row.dataset}/{row.scene}",
+            "dataset": match[0] if match else dataset,
+            "scene": match[1] if match else scene,
+            "source": f"{dataset}/{scene}",
             "extents_m": thesis.format_extents(tuple(round(float(v), 1) for v in summary["extent_m"])),
             "n_train": summary["n_train"],
             "n_test": summary["n_test"],
