@@ -5,6 +5,11 @@ parts:
   - caption: Data
     chapters:
       - file: chapters/datasets
+  - caption: Photogrammetry
+    chapters:
+      - file: chapters/0.2-building-photogrammetry
+      - file: chapters/0.3-room-photogrammetry-plain
+      - file: chapters/1.1-room-photogrammetry-rich
   - caption: Pose regression
     chapters:
       - file: chapters/2.1-loss-formulations

@@ -18,6 +18,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "geoloss.datasets",
     "geoloss.scenes.cli",
     "geoloss.training_cli",
+    "geoloss.photogrammetry",
     "geoloss.book",
 )
 

@@ -1,0 +1,340 @@
+"""geoloss.photogrammetry: frames from video, SfM statistics, alignment, export, localiser.
+
+One small real SfM run (40 rendered hand-held frames of ``uwa_lab_rich`` at 320×180, split
+into two sequences) is shared by the tests that need a model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from geoloss import datasets, geometry
+from geoloss import photogrammetry as pg
+from geoloss.errors import DataError, GeolossError
+
+
+def _noise_images(folder, n, size=(96, 64), seed=0, blank=False):
+    from PIL import Image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        arr = np.full((size[1], size[0], 3), 128, np.uint8) if blank else \
+            rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+        Image.fromarray(arr).save(folder / f"frame-{i:06d}.png")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """40 hand-held frames, with ground truth, as an image root of two sequences."""
+    from geoloss.scenes import suite
+    from geoloss.scenes.cameras import Camera
+
+    tmp = tmp_path_factory.mktemp("pg")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("GEOLOSS_CACHE", str(tmp / "cache"))
+        seq = suite.render_sequence("uwa_lab_rich", 40, kind="handheld", seed=0, camera_scale=1 / 6,
+                                    workers=1)
+    camera = Camera(**json.loads((seq / "camera.json").read_text())["camera"])
+    root = tmp / "images"
+    gt = []
+    for k, frames in enumerate((range(0, 20), range(20, 40))):
+        d = root / f"seq-{k + 1:02d}"
+        d.mkdir(parents=True)
+        for i in frames:
+            shutil.copy(seq / "images" / f"frame-{i:06d}.png", d / f"frame-{i:06d}.png")
+    import pandas as pd
+
+    poses = pd.read_csv(seq / "poses.csv")
+    for _, row in poses.iterrows():
+        i = int(row["image"][6:12])
+        gt.append({**row.to_dict(), "image": f"seq-{1 + (i >= 20):02d}/{row['image']}"})
+    ground_truth = pd.DataFrame(gt).set_index("image")
+    return {"root": root, "camera": camera, "gt": ground_truth, "seq": seq, "tmp": tmp}
+
+
+@pytest.fixture(scope="module")
+def sfm(rendered):
+    work = rendered["tmp"] / "sfm"
+    opts = pg.SfmOptions(matcher="exhaustive", camera=rendered["camera"].colmap_params(),
+                         max_features=2048, num_threads=1, init_min_inliers=50,
+                         abs_pose_min_inliers=15)  # one thread: a reproducible model
+    stats = pg.run_sfm(rendered["root"], work, options=opts)
+    (work / "images").symlink_to(rendered["root"], target_is_directory=True)
+    return {"dir": work, "stats": stats, **rendered}
+
+
+# --- frames ------------------------------------------------------------------------------------------
+
+
+def _video(path, n=23, size=(64, 48), blur_every=None):
+    from scipy import ndimage
+
+    from geoloss.scenes.writers import write_video
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (size[1], size[0], 3)).astype(np.uint8)
+    frames = []
+    for i in range(n):
+        img = np.roll(base, i, axis=1)
+        if blur_every and i % blur_every == 0:
+            img = ndimage.uniform_filter(img, size=(7, 7, 1))
+        frames.append(img)
+    return write_video(path, frames, fps=50.0)
+
+
+def test_extract_frames_keeps_every_kth_frame(tmp_path):
+    video = _video(tmp_path / "clip.mp4", n=23)
+    out = pg.extract_frames(video, tmp_path / "frames", every=5)
+    import pandas as pd
+
+    log = pd.read_csv(out / "frames.csv")
+    assert log["source_frame"].tolist() == [0, 5, 10, 15, 20]
+    assert np.allclose(log["time_s"], np.array([0, 5, 10, 15, 20]) / 50.0)
+    files = sorted(p.name for p in out.glob("*.png"))
+    assert files == [f"frame-{i:06d}.png" for i in range(5)]
+    # finished output is reused, not re-decoded
+    (out / "frame-000000.png").unlink()
+    assert pg.extract_frames(video, out, every=5) == out and not (out / "frame-000000.png").exists()
+
+
+def test_extract_frames_sharpest_and_blur_rejection(tmp_path):
+    video = _video(tmp_path / "clip.mp4", n=20, blur_every=2)  # even frames are blurred
+    out = pg.extract_frames(video, tmp_path / "sharp", every=2, sharpest=True)
+    import pandas as pd
+
+    log = pd.read_csv(out / "frames.csv")
+    assert (log["source_frame"] % 2 == 1).all() and len(log) == 10
+    out2 = pg.extract_frames(video, tmp_path / "reject", every=1, min_sharpness_ratio=0.5)
+    log2 = pd.read_csv(out2 / "frames.csv")
+    assert log2.loc[log2["rejected"], "source_frame"].tolist() == list(range(0, 20, 2))
+    assert len(list(out2.glob("*.png"))) == 10
+
+
+# --- bad input -----------------------------------------------------------------------------------------
+
+
+def test_unreadable_video_names_file_and_stage(tmp_path):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"this is not a video" * 10)
+    with pytest.raises(DataError, match=r"broken\.mp4.*\[frames\]"):
+        pg.extract_frames(bad, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_video_without_frames_names_file_and_stage(tmp_path):
+    import av
+
+    empty = tmp_path / "empty.mp4"
+    with av.open(str(empty), mode="w") as container:  # a video stream without any frame
+        stream = container.add_stream("libx264", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        container.start_encoding()
+    with pytest.raises(DataError, match=r"empty\.mp4.*\[frames\].*no (video stream|frames)"):
+        pg.prepare_images([empty], tmp_path / "images")
+
+
+def test_frames_of_different_sizes_name_the_image_and_stage(tmp_path):
+    _noise_images(tmp_path / "a", 3, size=(96, 64))
+    _noise_images(tmp_path / "b", 3, size=(80, 64))
+    with pytest.raises(DataError, match=r"frame-000000\.png.*\[images\].*80x64"):
+        pg.prepare_images([tmp_path / "a", tmp_path / "b"], tmp_path / "images")
+
+
+def test_no_reconstruction_raises_and_caches_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    images = _noise_images(tmp_path / "noise" / "seq-01", 6)
+    with pytest.raises(pg.SfmError, match=r"noise.*\[sfm/mapping\].*no model"):
+        pg.reconstruct(tmp_path / "noise", pg.SfmOptions(max_features=500))
+    assert not list((tmp_path / "cache" / "sfm").glob("*/.complete.json"))
+    assert not list((tmp_path / "cache" / "sfm").iterdir())  # no partial entry left either
+    # "record" keeps the finished outcome (not a model) with its reason
+    folder = pg.reconstruct(images.parent, pg.SfmOptions(max_features=500), on_failure="record")
+    stats = pg.SfmStats.read(folder)
+    assert stats.n_models == 0 and "no model" in stats.failure
+    with pytest.raises(pg.SfmError, match=r"\[model\]"):
+        pg.load_model(folder)
+
+
+def test_sequence_that_never_registers_is_named(rendered, tmp_path):
+    root = tmp_path / "root"
+    (root / "seq-01").mkdir(parents=True)
+    for f in sorted((rendered["root"] / "seq-01").glob("*.png"))[:14]:
+        shutil.copy(f, root / "seq-01" / f.name)
+    _noise_images(root / "seq-02", 4, size=(320, 180))
+    opts = pg.SfmOptions(camera=rendered["camera"].colmap_params(), max_features=1024, num_threads=1,
+                         init_min_inliers=50, abs_pose_min_inliers=15)
+    with pytest.raises(pg.SfmError, match=r"root.*\[sfm/mapping\].*sequence seq-02"), \
+            pytest.warns(UserWarning, match="registered"):
+        pg.run_sfm(root, tmp_path / "work", options=opts)
+
+
+def test_missing_input_is_named(tmp_path):
+    with pytest.raises(DataError, match=r"nowhere.*\[images\] does not exist"):
+        pg.prepare_images([tmp_path / "nowhere"], tmp_path / "images")
+    with pytest.raises(DataError, match=r"\[sfm/extract\]"):
+        pg.run_sfm(tmp_path, tmp_path / "work")
+
+
+# --- the SfM run and its statistics ---------------------------------------------------------------------
+
+
+def test_sfm_statistics_match_the_database_and_model(sfm):
+    import pycolmap
+
+    st, work = sfm["stats"], sfm["dir"]
+    assert st.n_images == 40 and st.n_registered == 40 and st.n_models >= 1
+    assert st.registered_per_sequence["seq-01"][1] == 20
+    db = pycolmap.Database.open(str(work / "database.db"))
+    try:
+        assert st.mean_keypoints == pytest.approx(db.num_keypoints() / db.num_images())
+        _, inliers = db.read_two_view_geometry_num_inliers()
+        good = [n for n in inliers if n >= 15]
+        # num_verified_image_pairs would also count pairs that failed verification
+        assert st.n_matched_pairs == len(good) <= db.num_verified_image_pairs()
+        assert st.mean_matches_per_pair == pytest.approx(np.mean(good))
+        assert st.n_raw_pairs == db.num_matched_image_pairs() == 40 * 39 // 2
+    finally:
+        db.close()
+    rec = pg.load_model(work)
+    assert rec.num_reg_images() == st.n_registered and rec.num_points3D() == st.n_points3D > 300
+    obs = sum(p.track.length() for p in rec.points3D.values())
+    assert st.mean_track_length == pytest.approx(obs / st.n_points3D) and st.mean_track_length > 2
+    assert 0 < st.mean_reprojection_error < 1.5
+    assert pg.SfmStats.read(work) == st
+    assert "Feature extraction" in (work / "colmap.log").read_text() or \
+        (work / "colmap.log").stat().st_size > 200
+    table = pg.sfm_results_table({"3": ("rich", st), "2": ("plain", None)})
+    assert table.loc[0, "reg. img. (thesis)"] == 3228 and math.isnan(table.loc[1, "points"])
+
+
+def test_sfm_labels_match_ground_truth_after_sim3(sfm):
+    rec = pg.load_model(sfm["dir"])
+    errors = pg.label_accuracy(rec, sfm["gt"])
+    summary = pg.accuracy_summary(errors)
+    assert len(errors) == 40
+    assert summary["median_position_cm_registered"] < 3.0
+    assert summary["median_rotation_deg_registered"] < 1.0
+    assert (~errors["registered"] == np.isinf(errors["position_error_m"])).all()
+
+
+# --- alignment -------------------------------------------------------------------------------------------
+
+
+def _random_sim(rng):
+    from scipy.spatial.transform import Rotation
+
+    return geometry.Sim3(float(rng.uniform(0.2, 5)), Rotation.random(random_state=1).as_matrix(),
+                         rng.normal(0, 3, 3))
+
+
+def test_sim3_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    sim = _random_sim(rng)
+    p = rng.normal(0, 1, (30, 3)) * [1.0, 0.05, 0.02]  # a short, nearly straight path
+    q = geometry.canonical_quat(rng.normal(0, 1, (30, 4)))
+    p2, q2 = sim.apply_poses(p, q)
+    for use_rotations in (True, False):
+        est = pg.sim3_from_poses(p, q, p2, q2, use_rotations=use_rotations)
+        assert est.s == pytest.approx(sim.s, rel=1e-9)
+        assert np.allclose(est.R, sim.R, atol=1e-8) and np.allclose(est.t, sim.t, atol=1e-8)
+
+
+def test_gravity_alignment_finds_the_floor():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    floor = np.c_[rng.uniform(-2, 2, 400), np.zeros(400), rng.uniform(-2, 2, 400)]
+    wall = np.c_[rng.uniform(-2, 2, 300), rng.uniform(0, 2.5, 300), np.full(300, 2.0)]
+    table = np.c_[rng.uniform(-0.5, 0.5, 100), np.full(100, 0.75), rng.uniform(-0.5, 0.5, 100)]
+    pts = np.r_[floor, wall, table]
+    cams = np.c_[rng.uniform(-1, 1, 20), rng.uniform(1.4, 1.6, 20), rng.uniform(-1, 1, 20)]
+    yaw = rng.uniform(-np.pi, np.pi, 20)
+    from geoloss.scenes.trajectories import yaw_pitch_quat
+
+    q = yaw_pitch_quat(yaw, np.radians(rng.uniform(-15, 15, 20)))
+    # an arbitrary SfM frame: rotated, scaled, shifted
+    tilt = geometry.Sim3(0.37, Rotation.from_euler("xyz", [30, -50, 80], degrees=True).as_matrix(),
+                         np.array([1.0, -2.0, 3.0]))
+    pm, qm = tilt.apply_poses(cams, q)
+    sim, info = pg.gravity_from_points(tilt.apply_points(pts), pm, qm)
+    up = sim.R @ tilt.R @ [0.0, 1.0, 0.0]
+    assert np.degrees(np.arccos(up[1])) < 0.5
+    assert info["camera_height"] == pytest.approx(1.5 * 0.37, rel=0.05)
+    metric = pg.scale_from_camera_height(pm, 1.5, sim)
+    assert metric.s == pytest.approx(1 / 0.37, rel=0.05)
+
+
+def test_export_round_trip_through_read_dataset(sfm, tmp_path):
+    rec = pg.load_model(sfm["dir"])
+    sim = pg.align_to_ground_truth(rec, sfm["gt"])
+    out = pg.export_7scenes(sfm["dir"], tmp_path / "export", sim=sim, test_sequences=["seq-02"])
+    table = datasets.read_dataset(out)
+    assert set(table["split"]) == {"train", "test"}
+    assert set(table.loc[table["split"] == "test", "sequence"]) == {"seq-02"}
+    assert len(table) == rec.num_reg_images()
+    names, p, q = pg._camera_centres(rec)
+    p2, q2 = sim.apply_poses(p, q)
+    meta = json.loads((out / "export.json").read_text())
+    assert meta["sequences"] == {"seq-01": "seq-01", "seq-02": "seq-02"}
+    first = table.sort_values("image").iloc[0]
+    i = sorted(range(len(names)), key=lambda k: names[k])[0]
+    assert np.allclose(first[["px", "py", "pz"]].to_numpy(float), p2[i], atol=1e-6)
+    assert geometry.rotation_error_deg(first[["qw", "qx", "qy", "qz"]].to_numpy(float), q2[i]) < 1e-4
+    with pytest.raises(GeolossError, match=r"\[export\]"):
+        pg.export_7scenes(sfm["dir"], tmp_path / "bad", test_sequences=["seq-01", "seq-02"])
+
+
+def test_point_cloud_and_dense_fallback(sfm, tmp_path, capsys):
+    ply = pg.export_point_cloud(sfm["dir"], tmp_path / "sparse.ply")
+    head = ply.read_bytes()[:200]
+    assert head.startswith(b"ply") and f"element vertex {sfm['stats'].n_points3D}".encode() in head
+    import pycolmap
+
+    if not pycolmap.has_cuda:
+        assert pg.dense_reconstruction(sfm["dir"]) is None
+        assert "no CUDA" in capsys.readouterr().out
+
+
+# --- localiser -------------------------------------------------------------------------------------------
+
+
+def test_localizer_on_a_model_image_and_a_failure(sfm):
+    rec = pg.load_model(sfm["dir"])
+    sim = pg.align_to_ground_truth(rec, sfm["gt"])
+    loc = pg.StructureLocalizer(sfm["dir"], sim=sim)
+    names = ["seq-01/frame-000005.png", "seq-02/frame-000030.png"]
+    import pandas as pd
+
+    table = sfm["gt"].loc[names].reset_index()
+    table["image"] = [str(sfm["root"] / nm) for nm in names]
+    blank = sfm["tmp"] / "blank"
+    _noise_images(blank, 1, size=(320, 180), blank=True)
+    fail_row = table.iloc[[0]].copy()
+    fail_row["image"] = str(blank / "frame-000000.png")
+    res = loc.evaluate(pd.concat([table, fail_row], ignore_index=True))
+    assert not res["failed"][:2].any()
+    assert (res["position_error_m"][:2] < 0.05).all() and (res["rotation_error_deg"][:2] < 2).all()
+    assert res["failed"][2] and math.isinf(res["position_error_m"][2]) and math.isinf(res["rotation_error_deg"][2])
+
+
+# --- command line ----------------------------------------------------------------------------------------
+
+
+def test_cli_parser():
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    pg.add_subcommand(sub)
+    args = parser.parse_args(["sfm", "a.mp4", "folder", "--out", "o", "--matcher", "retrieval",
+                              "--camera", "PINHOLE:500,500,320,240"])
+    assert args.inputs == ["a.mp4", "folder"] and args.matcher == "retrieval"
+    assert pg._parse_camera(args.camera) == ("PINHOLE", (500.0, 500.0, 320.0, 240.0))
+    with pytest.raises(GeolossError, match="--camera"):
+        pg._parse_camera("PINHOLE:a,b")
