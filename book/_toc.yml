@@ -5,6 +5,7 @@ parts:
   - caption: Data
     chapters:
       - file: chapters/datasets
+      - file: chapters/scenes
   - caption: Photogrammetry
     chapters:
       - file: chapters/0.2-building-photogrammetry

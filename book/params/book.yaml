@@ -18,3 +18,4 @@ notebooks:
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 5, seeds: [0, 1], iterations: 300, timing_frames: [40, 80, 160], building_frames: 40, building_stride: 10, photo_frames: 120}
+  scenes: {sfm_frames: 150, sfm_size: 480}

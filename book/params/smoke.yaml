@@ -7,3 +7,4 @@ notebooks:
   0.2-building-photogrammetry: {}
   0.3-room-photogrammetry-plain: {}
   1.1-room-photogrammetry-rich: {}
+  scenes: {sfm_frames: 60, sfm_size: 320}

@@ -379,7 +379,8 @@ def _png_bytes(array: np.ndarray) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(array).save(buf, format="PNG")
+    # zlib level 1: ~4x faster than the default 6 for ~10 % larger files (rendering writes many)
+    Image.fromarray(array).save(buf, format="PNG", compress_level=1)
     return buf.getvalue()
 
 

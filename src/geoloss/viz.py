@@ -432,7 +432,10 @@ def plot_camera_paths(tables_or_poses, scene=None, ax: Axes | None = None, tick_
     ax.set_xlabel("x (m)")
     ax.set_ylabel("z (m)")
     if legend and parts:
-        ax.legend(fontsize=7, loc="best", framealpha=0.8)
+        if len(parts) > 6:  # many sequences: beside the plot, not over the paths
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), framealpha=0.8)
+        else:
+            ax.legend(fontsize=7, loc="best", framealpha=0.8)
     return ax
 
 

@@ -8,7 +8,9 @@ ground truth (RGB, depth, pose in the :mod:`geoloss.geometry` convention) in the
 
 Submodules: :mod:`~geoloss.scenes.textures`, :mod:`~geoloss.scenes.mesh`,
 :mod:`~geoloss.scenes.builders`, :mod:`~geoloss.scenes.cameras`, :mod:`~geoloss.scenes.render`,
-:mod:`~geoloss.scenes.trajectories`, :mod:`~geoloss.scenes.writers`, :mod:`~geoloss.scenes.suite`.
+:mod:`~geoloss.scenes.trajectories`, :mod:`~geoloss.scenes.writers`, :mod:`~geoloss.scenes.suite`,
+:mod:`~geoloss.scenes.showcase` (the scenes notebook's helpers: sample and hard frames, camera
+paths, SIFT, the cached rich-vs-plain SfM check).
 open3d and PyAV are imported only inside the functions that need them.
 """
 

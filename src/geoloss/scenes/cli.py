@@ -22,7 +22,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from geoloss.scenes.suite import render_scene
 
     path = render_scene(args.scene, args.profile, seed=args.seed, out=args.out, workers=args.workers,
-                        progress=not args.quiet, shadows=not args.no_shadows)
+                        progress=not args.quiet, shadows=args.shadows)
     print(path)
     return 0
 
@@ -41,7 +41,10 @@ def add_subcommand(subparsers: Any) -> None:
     r.add_argument("--seed", type=int, default=0, help="scene and trajectory seed (default 0)")
     r.add_argument("--out", default=None, help="also copy the result to this folder (replaced)")
     r.add_argument("--workers", type=int, default=None, help="render processes (default: CPU count)")
-    r.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster)")
+    sh = r.add_mutually_exclusive_group()
+    sh.add_argument("--shadows", dest="shadows", action="store_true", default=None,
+                    help="cast shadow rays (default: only at the paper profile)")
+    sh.add_argument("--no-shadows", dest="shadows", action="store_false", help="no shadow rays (faster)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_render)
     p.set_defaults(func=lambda a: (p.print_help(), 0)[1])

@@ -21,13 +21,21 @@ Every other pixel (triangle edges, misses) gets its own ray. The diffuse and spe
 smooth across a triangle, is likewise computed on the coarse grid and averaged in between. The
 texture is looked up at every pixel. What this can miss: a surface narrower than two pixels
 lying wholly *between* two coarse rays that hit one triangle behind it (a far chair leg seen
-edge-on); the tests measure how rare that is. ``interpolate=False`` casts and lights every
-pixel (about 1.6x slower).
+edge-on): over 250 frames of all 21 scenes, 0.001 % of the pixels (the worst frame 0.13 %).
+``interpolate=False`` casts and lights every pixel (about 1.5x slower).
+
+Cost of a 640×480 frame on one core (an AMD EPYC VM, ``benchmarks/render.py``'s path): about 45 ms
+of CPU — 14 ms ray casting (open3d's ~100 ns per ray sets the floor), 11 ms texture lookup,
+6 ms lighting, 5 ms composing and exposure, 7 ms motion blur, 2 ms the sensor; a shadowed
+light adds about 10 ms. Shading works on chunks of :data:`CHUNK` rays (the temporaries stay in
+the CPU cache), gathers per-triangle attributes as rows, and motion blur gathers uint8 pixels
+(at most ``motion_blur_samples`` taps, fewer for short motion).
 
 Everything is deterministic: the ray caster's hits do not depend on its thread count, numpy's
 element-wise float32 arithmetic is exact-repeatable, and each frame's noise comes from its own
 generator ``default_rng([seed, frame_index])``. :func:`render_frames` spreads frames over a
-process pool that builds the ray-casting scene once per worker.
+process pool; a :class:`Renderer` pickles without its ray-casting scene (rebuilt in the worker
+on first use) and with its texture packed (a third of the scene's own pickle).
 """
 
 from __future__ import annotations
@@ -117,6 +125,14 @@ def _bilinear_packed(c00, c01, c10, c11, fx, fy) -> np.ndarray:
     return rb
 
 
+def import_open3d():
+    """``open3d``, imported without its Jupyter web visualiser (and the lines it prints)."""
+    os.environ.setdefault("OPEN3D_DISABLE_WEB_VISUALIZER", "true")
+    import open3d
+
+    return open3d
+
+
 #: rays shaded at a time (keeps the shading's temporaries in the CPU cache)
 CHUNK = 16384
 
@@ -136,18 +152,13 @@ class Renderer:
     """
 
     def __init__(self, scene: Scene, camera: Camera, options: RenderOptions | None = None,
-                 seed: int = 0, threads: int = 0):
-        import open3d as o3d  # heavy; only where rendering happens
-
+                 seed: int = 0, threads: int = 0, *, _texture: tuple | None = None):
         self.scene = scene
         self.camera = camera
         self.options = options or RenderOptions()
         self.seed = int(seed)
         self.threads = int(threads)
-        self._o3d = o3d
-        self._rc = o3d.t.geometry.RaycastingScene(nthreads=max(self.threads, 0))
-        self._rc.add_triangles(o3d.core.Tensor(scene.vertices.astype(np.float32)),
-                               o3d.core.Tensor(scene.triangles.astype(np.uint32)))
+        self._rc_scene = None  # the open3d scene, built on first use (see _rc)
         s = self.options.supersample
         self._hr, self._wr = camera.height * s, camera.width * s
         d_cam = camera.ray_directions(s).reshape(-1, 3)
@@ -157,9 +168,11 @@ class Renderer:
         self._k_pix = inv_d / np.float32(camera.fx * s)
         self._inv_d = inv_d
         self._setup_attributes(scene)
-        self._tex = _pack_rgb(scene.atlas.texels)
-        self._levels = scene.atlas.offset.shape[1]
-        self._offset = scene.atlas.offset.astype(np.int32).reshape(-1)
+        if _texture is None:
+            _texture = (_pack_rgb(scene.atlas.texels), scene.atlas.offset)
+        self._tex, self._offset_table = _texture
+        self._levels = self._offset_table.shape[1]
+        self._offset = self._offset_table.astype(np.int32).reshape(-1)
         self._lights = [self._light_constants(lt) for lt in scene.lights]
         self._setup_blocks()
         h, w = camera.height, camera.width
@@ -172,6 +185,34 @@ class Renderer:
         noise_rng = np.random.default_rng([self.seed, 7_919])
         bank = noise_rng.standard_normal((h + 32, w + 32, 3), dtype=np.float32) * camera.noise_std
         self._noise_bank = np.rint(bank).astype(np.int16)
+
+    @property
+    def _rc(self):
+        """The ``open3d`` ray-casting scene (built on first use: it cannot be pickled)."""
+        if self._rc_scene is None:
+            o3d = import_open3d()
+            rc = o3d.t.geometry.RaycastingScene(nthreads=max(self.threads, 0))
+            rc.add_triangles(o3d.core.Tensor(self.scene.vertices.astype(np.float32)),
+                             o3d.core.Tensor(self.scene.triangles.astype(np.uint32)))
+            self._rc_scene = rc
+        return self._rc_scene
+
+    @property
+    def _o3d(self):
+        return import_open3d()
+
+    def __reduce__(self):
+        """Pickle without the ray-casting scene and the texture tiles: the packed texture
+        (4 bytes a texel) travels instead of the atlas (12 bytes a texel, plus the tiles)."""
+        from dataclasses import replace
+
+        from geoloss.scenes.textures import TextureAtlas
+
+        atlas = self.scene.atlas
+        light = replace(self.scene, atlas=TextureAtlas(names=list(atlas.names), offset=atlas.offset,
+                                                        mean_colour=atlas.mean_colour))
+        return (_rebuild_renderer, (light, self.camera, self.options, self.seed, self.threads,
+                                    (self._tex, self._offset_table)))
 
     def _setup_attributes(self, scene: Scene) -> None:
         """Per-triangle tables: texture mapping (one column per triangle, plus a last one for
@@ -190,11 +231,13 @@ class Renderer:
         attrs[_NX:_NZ + 1, :n] = nrm.T
         attrs[_NZ, n] = 1.0
         self._attrs = attrs
+        self._attrs_rows = np.ascontiguousarray(attrs.T)  # (F + 1, 11)
         light = np.zeros((6, n + 1), np.float32)
         light[_LNX:_LNZ + 1] = attrs[_NX:_NZ + 1]
         light[_KS, :n], light[_SHINE, :n] = scene.specular, scene.shininess
         light[_EMIS, :n] = scene.emissive
         self._light_attrs = light
+        self._light_rows = np.ascontiguousarray(light.T)
         self._n_tri = n
         self._any_spec = bool(np.any(scene.specular > 0))
         self._any_emis = bool(np.any(scene.emissive))
@@ -269,7 +312,8 @@ class Renderer:
             return geo
         hr, wr, ho, wo = self._hr, self._wr, self._ho, self._wo
         ee = self._idx_ee
-        tc, tric, w1c, w2c = self._cast(origin, dx.take(ee), dy.take(ee), dz.take(ee))
+        tc, tric, w1c, w2c = self._cast(origin, dx.take(ee, mode="wrap"), dy.take(ee, mode="wrap"),
+                                          dz.take(ee, mode="wrap"))
         hc, wc = (hr + 1) // 2, (wr + 1) // 2
         t = np.empty((hr, wr), np.float32)
         tri = np.empty((hr, wr), np.uint32)
@@ -336,7 +380,7 @@ class Renderer:
         np.minimum(lvl, np.float32(self._levels - 1), out=lvl)
         np.maximum(lvl, np.float32(0.0), out=lvl)
         level = lvl.astype(np.int32)
-        base = self._offset.take(A[_TILEL].astype(np.int32) + level)
+        base = self._offset.take(A[_TILEL].astype(np.int32) + level, mode="wrap")
         isize = np.right_shift(np.int32(TILE_SIZE), level)
         mask = isize - 1
         size = np.ldexp(np.float32(TILE_SIZE), -level).astype(np.float32)
@@ -351,7 +395,7 @@ class Renderer:
             yi *= isize
             yi += base
             yi += xi
-            return tex.take(yi)
+            return tex.take(yi, mode="wrap")
         x0f = np.floor(u)
         y0f = np.floor(v)
         u -= x0f  # now the fractions
@@ -366,8 +410,9 @@ class Renderer:
         y0 += base
         y1 *= isize
         y1 += base
-        return _bilinear_packed(tex.take(y0 + x0), tex.take(y0 + x1), tex.take(y1 + x0),
-                                tex.take(y1 + x1), u, v)
+        # mode="wrap" (indices are in range): skips take's bounds check
+        return _bilinear_packed(tex.take(y0 + x0, mode="wrap"), tex.take(y0 + x1, mode="wrap"),
+                                tex.take(y1 + x0, mode="wrap"), tex.take(y1 + x1, mode="wrap"), u, v)
 
     def _albedo_pass(self, geo: dict) -> tuple[np.ndarray, np.ndarray]:
         """Packed albedo (uint32) of every ray, and the indices of the misses."""
@@ -378,7 +423,7 @@ class Renderer:
         for a in range(0, n, CHUNK):
             b = min(a + CHUNK, n)
             tri = np.minimum(tri_all[a:b], np.uint32(self._n_tri))  # misses → the spare column
-            A = self._attrs.take(tri, axis=1)
+            A = self._attrs_rows.take(tri, axis=0, mode="wrap").T  # one (n, 11) gather: 4x faster than per row
             dx, dy, dz = geo["dx"][a:b], geo["dy"][a:b], geo["dz"][a:b]
             cos = A[_NX] * dx
             cos += A[_NY] * dy
@@ -412,7 +457,7 @@ class Renderer:
                 ix = idx[a:b]
 
                 def pick(arr, ix=ix):
-                    return arr.take(ix)
+                    return arr.take(ix, mode="wrap")
             tri = np.minimum(pick(geo["tri"]), np.uint32(self._n_tri))
             th = np.minimum(pick(geo["t"]), np.float32(1e6))
             i_s, s_s = self._light_chunk(tri, th, pick(geo["dx"]), pick(geo["dy"]), pick(geo["dz"]),
@@ -424,7 +469,7 @@ class Renderer:
 
     def _light_chunk(self, tri, th, dx, dy, dz, inv_d, o) -> tuple[np.ndarray, np.ndarray | None]:
         sc = self.scene
-        A = self._light_attrs.take(tri, axis=1)
+        A = self._light_rows.take(tri, axis=0, mode="wrap").T
         nx, ny, nz = A[_LNX], A[_LNY], A[_LNZ]
         cos = nx * dx
         cos += ny * dy
@@ -479,7 +524,7 @@ class Renderer:
                 atten = np.full(n, intensity, np.float32)
                 contrib = ndl * intensity
             if self.options.shadows and light.shadows:
-                lit = self._lit(X, Y, Z, nx, ny, nz, lx, ly, lz, ld)
+                lit = self._lit(X, Y, Z, nx, ny, nz, lx, ly, lz, ld, ndl > 0)
                 contrib *= lit
                 atten = atten * lit
             irr += contrib
@@ -505,19 +550,30 @@ class Renderer:
             full[emis] = 0.0
         return irr, full
 
-    def _lit(self, X, Y, Z, nx, ny, nz, lx, ly, lz, ld) -> np.ndarray:
-        """1 where the segment from a hit towards the light is free, else 0.
+    def _lit(self, X, Y, Z, nx, ny, nz, lx, ly, lz, ld, facing) -> np.ndarray:
+        """1 where the segment from a hit towards the light is free, else 0; only the hits
+        ``facing`` the light are tested (the others get no light from it anyway).
 
         A point light's ray direction is the full vector to the light, so ``tfar`` just below 1
         stops the test at the light; a directional light's is a unit vector, ``tfar = inf``.
         """
+        out = np.zeros(len(X), np.float32)
+        j = np.flatnonzero(facing)
+        if not len(j):
+            return out
         eps = np.float32(2e-3)
-        scale = ld if ld is not None else np.float32(1.0)
-        rays = np.stack([X + nx * eps, Y + ny * eps, Z + nz * eps, lx * scale, ly * scale, lz * scale], 1)
+        rays = np.empty((len(j), 6), np.float32)
+        rays[:, 0], rays[:, 1], rays[:, 2] = X[j] + nx[j] * eps, Y[j] + ny[j] * eps, Z[j] + nz[j] * eps
+        if ld is None:
+            rays[:, 3], rays[:, 4], rays[:, 5] = lx[j], ly[j], lz[j]
+        else:
+            s = ld[j]
+            rays[:, 3], rays[:, 4], rays[:, 5] = lx[j] * s, ly[j] * s, lz[j] * s
         tfar = 0.999 if ld is not None else float("inf")
-        occ = self._rc.test_occlusions(self._o3d.core.Tensor(rays.astype(np.float32)), tnear=0.0,
+        occ = self._rc.test_occlusions(self._o3d.core.Tensor.from_numpy(rays), tnear=0.0,
                                        tfar=tfar, nthreads=self.threads).numpy()
-        return np.float32(1.0) - occ.astype(np.float32)
+        out[j] = np.float32(1.0) - occ.astype(np.float32)
+        return out
 
     def _interpolate_lighting(self, values: np.ndarray, smooth: dict) -> None:
         """Fill the in-between pixels marked in ``smooth`` with the mean of their corners."""
@@ -722,16 +778,38 @@ class Renderer:
         return Frame(index=int(index), rgb=out, depth=depth, p=p, q=q)
 
 
+def _rebuild_renderer(scene, camera, options, seed, threads, texture) -> Renderer:
+    return Renderer(scene, camera, options, seed=seed, threads=threads, _texture=texture)
+
+
 # --- the process pool -----------------------------------------------------------------------
 
 _WORKER: dict = {}
 
 
-def _init_worker(scene: Scene, camera: Camera, options: RenderOptions, seed: int,
-                 sink: Callable[[Frame], object] | None) -> None:
+def _keep_heap() -> None:
+    """Serve a frame's temporaries (1-4 MB arrays) from the heap, not from fresh ``mmap`` s.
+
+    glibc starts with a 128 kB mmap threshold and raises it only after freeing a large mmapped
+    block; a worker that received its renderer by pickle never does, so every frame page-faulted
+    ~5000 times (~10 ms of a ~45 ms frame). Linux/glibc only; elsewhere a no-op.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        libc.mallopt(m_mmap_threshold, 32 << 20)  # glibc's maximum on 64-bit systems
+        libc.mallopt(m_trim_threshold, 256 << 20)
+    except (OSError, AttributeError):
+        pass
+
+
+def _init_worker(renderer: Renderer, sink: Callable[[Frame], object] | None) -> None:
     # one ray-casting thread per process: the pool provides the parallelism
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER["renderer"] = Renderer(scene, camera, options, seed=seed, threads=1)
+    _keep_heap()
+    _WORKER["renderer"] = renderer
     _WORKER["sink"] = sink
 
 
@@ -762,6 +840,7 @@ def render_frames(scene: Scene, camera: Camera, poses: Iterable[tuple], *,
             yield frame if sink is None else sink(frame)
         return
     ctx = mp.get_context("spawn")  # open3d's thread pools do not survive fork
+    template = Renderer(scene, camera, options, seed=seed, threads=1)  # pickled without open3d
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(scene, camera, options, seed, sink)) as pool:
+                             initargs=(template, sink)) as pool:
         yield from pool.map(_work, jobs, chunksize=chunksize)

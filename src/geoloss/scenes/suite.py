@@ -18,6 +18,10 @@ family             scenes                     what they stand in for
 At the ``paper`` profile the train/test counts are the thesis'; ``book`` renders 1/20 of them,
 ``smoke`` 1/200 (with minimums), at lower resolutions. Rendering goes through the step cache:
 the output folder is a pure function of (scene spec, profile, seed, :data:`SCENES_VERSION`).
+
+Render options per profile: block interpolation and motion blur (where the camera has a shutter
+time) always; shadow rays only at ``paper`` (they cost about a quarter more time per frame and
+change little but the floor under furniture), unless ``shadows=`` says otherwise.
 """
 
 from __future__ import annotations
@@ -50,13 +54,14 @@ __all__ = [
 ]
 
 #: bump when a change of the scene code changes rendered bytes (invalidates cached renders)
-SCENES_VERSION = 1
+SCENES_VERSION = 2
 
 
 @dataclass(frozen=True)
 class Profile:
     """How much to render: ``frames`` = thesis count × ``frame_scale`` (at least the minimums),
-    images at ``image_scale[camera]`` times the camera's resolution."""
+    images at ``image_scale[camera]`` times the camera's resolution; ``shadows``: the default of
+    :func:`render_scene`'s ``shadows``."""
 
     name: str
     frame_scale: float
@@ -64,12 +69,14 @@ class Profile:
     min_test: int
     min_sequence: int
     image_scale: dict[str, float]
+    shadows: bool = False
 
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", 1 / 200, 12, 6, 6, {"dslr": 1 / 6, "kinect7scenes": 0.5, "kinect_turtlebot": 0.5}),
     "book": Profile("book", 1 / 20, 40, 20, 10, {"dslr": 0.25, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0}),
-    "paper": Profile("paper", 1.0, 1, 1, 1, {"dslr": 1.0, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0}),
+    "paper": Profile("paper", 1.0, 1, 1, 1, {"dslr": 1.0, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0},
+                     shadows=True),
 }
 
 
@@ -262,15 +269,17 @@ def _meta(name: str, profile: str, seed: int, camera: Camera, plan: list[dict]) 
 
 
 def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Path | None = None,
-                 workers: int | None = None, progress: bool = False, shadows: bool = True,
+                 workers: int | None = None, progress: bool = False, shadows: bool | None = None,
                  mesh: bool = True, overwrite: bool = False) -> Path:
     """Render suite scene ``name`` at ``profile`` into the step cache; returns the folder.
 
     The folder is a 7Scenes-layout scene (``seq-XX/frame-XXXXXX.{color.png,depth.png,pose.txt}``,
     ``TrainSplit.txt``, ``TestSplit.txt``) plus ``scene.json`` (camera, sequences) and, with
     ``mesh``, ``mesh.ply``. With ``out`` the result is also copied to ``out`` (replacing it).
+    ``shadows``: cast shadow rays (default: the profile's, on only at ``paper``).
     """
     spec, prof = _spec(name), _profile(profile)
+    shadows = prof.shadows if shadows is None else bool(shadows)
     config = {"scene": asdict(spec), "profile": asdict(prof), "seed": int(seed), "shadows": bool(shadows),
               "mesh": bool(mesh), "version": SCENES_VERSION}
 
@@ -297,13 +306,14 @@ def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Pa
 
 def render_sequence(name: str, n_frames: int, kind: str = "survey", seed: int = 0,
                     camera_scale: float | None = None, turns: float = 2.0, video: bool = False,
-                    workers: int | None = None, progress: bool = False, shadows: bool = True) -> Path:
+                    workers: int | None = None, progress: bool = False, shadows: bool = False) -> Path:
     """One sequence of ``n_frames`` of scene ``name`` as ``images/frame-XXXXXX.png`` plus
     ``poses.csv`` (image, px..qz) and ``camera.json`` — the input of an SfM run; cached.
 
     ``kind``: ``survey`` (full coverage, ``turns`` turns) or ``handheld``. ``camera_scale``
     defaults to the ``book`` profile's resolution for the scene's camera. ``video`` also writes
-    ``video.mp4`` (10 fps: the kept frames of 50 fps video, every 5th).
+    ``video.mp4`` (10 fps: the kept frames of 50 fps video, every 5th). ``shadows``: shadow rays
+    (off by default, as at the ``book`` profile).
     """
     spec = _spec(name)
     cam0 = get_camera(spec.camera)
@@ -356,7 +366,8 @@ class _PngSink:
         from PIL import Image
 
         name = f"frame-{frame.index:06d}.png"
-        Image.fromarray(frame.rgb).save(Path(self.folder) / name)
+        # zlib level 1: a quarter of the default's time (which is longer than the rendering)
+        Image.fromarray(frame.rgb).save(Path(self.folder) / name, compress_level=1)
         return name
 
 

@@ -125,8 +125,9 @@ def lidar_scan(scene: Scene, stations: np.ndarray, rng: np.random.Generator,
     ``r + N(0, range_noise_m)`` along its ray, up to ``max_range_m``. Colours are the hit
     triangles' mean texture colours (a scanner's intensity/RGB channel, coarsely).
     """
-    import open3d as o3d
+    from geoloss.scenes.render import import_open3d
 
+    o3d = import_open3d()
     rc = o3d.t.geometry.RaycastingScene()
     rc.add_triangles(o3d.core.Tensor(scene.vertices.astype(np.float32)),
                      o3d.core.Tensor(scene.triangles.astype(np.uint32)))
