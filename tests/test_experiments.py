@@ -71,3 +71,22 @@ def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     again = ex.run_study(root, [ex.RunSpec("6", 0)], settings, progress=False)
     assert again.folder[0] == results.folder[0]  # cached: not retrained
 
+
+
+def test_a_finetune_run_trains_end_to_end(tmp_path, monkeypatch):
+    from geoloss import datasets
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    rng = np.random.default_rng(1)
+    root = tmp_path / "scene"
+    for seq in (1, 2):
+        for i in range(3):
+            rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+            datasets.write_7scenes_frame(root, seq, i, rgb, rng.normal(size=3), np.array([1.0, 0, 0, 0]))
+    datasets.write_7scenes_splits(root, [1], [2])
+    settings = ex.HeadsSettings(regime="finetune", iterations=2, batch_size=3, short_side=40, crop=32)
+    results = ex.run_study(root, [ex.RunSpec("0", 0)], settings, progress=False)
+    assert results.n_frames[0] == 3 and np.isfinite(results.median_position_m[0])
+    assert len((ex.Path(results.folder[0]) / "log.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(ValueError, match="regime"):
+        ex.run_heads(root, ex.RunSpec("0", 0), ex.HeadsSettings(regime="nope"))

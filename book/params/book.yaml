@@ -4,6 +4,7 @@
 notebooks:
   datasets: {}
   2.1-loss-formulations:
+    frame_scale: 0.125   # Chess: 500 training / 250 test frames (the suite's book scale is 1/20)
     seeds: [0, 1, 2]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
     theta_ids: ["6", "9"]
@@ -11,6 +12,7 @@ notebooks:
     iterations: 200
     lr: 0.001
   2.2-hyperparameters:
+    frame_scale: 0.125
     seeds: [0, 1, 2]
     scales: [0.5, 2.0]
     iterations: 200

@@ -4,6 +4,7 @@
 notebooks:
   datasets: {}
   2.1-loss-formulations:
+    regime: finetune       # end to end, as the thesis (needs a GPU to finish in hours)
     scene: 7scenes/chess   # a dataset folder under the data root (geoloss datasets fetch 7scenes chess)
     seeds: [0, 1, 2, 3, 4]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
@@ -12,6 +13,7 @@ notebooks:
     iterations: 30000
     lr: 0.0001
   2.2-hyperparameters:
+    regime: finetune
     scene: 7scenes/chess
     seeds: [0, 1, 2, 3, 4]
     scales: [0.5, 2.0]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +31,14 @@ METRICS = ("median_position_m", "median_rotation_deg")
 
 @dataclass(frozen=True)
 class HeadsSettings:
-    """Training settings shared by every run of a study (the ``book`` profile's CPU regime)."""
+    """Training settings shared by every run of a study.
 
+    ``regime``: ``"heads"`` trains PoseNet's regressor heads on cached frozen-backbone features
+    (the CPU regime of the ``smoke`` and ``book`` profiles); ``"finetune"`` trains the whole
+    network end to end on images (the thesis' setting, the ``paper`` profile; CUDA when there).
+    """
+
+    regime: str = "heads"
     iterations: int = 300
     batch_size: int = 75
     lr: float = 1e-4
@@ -99,14 +105,29 @@ def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = Head
             loss_id=spec.loss_id, loss_options=dict(spec.options), iterations=iterations(spec, settings),
             batch_size=settings.batch_size, lr=settings.lr, seed=spec.seed,
             checkpoint_every=iterations(spec, settings), device="cpu")
-        model = features.build_model(settings.backbone, seed=spec.seed)
-        checkpoint = features.train_heads(
-            model, table, None, train_config, folder, short_side=settings.short_side,
-            crop=settings.crop, n_crops=settings.n_crops, progress=progress)
-        test = features.extract_features(model, table, "test", settings.short_side,
-                                         settings.crop, progress=progress)
-        with torch.no_grad():
-            predictions = evaluate.predict(features.HeadModel(model).eval(), test)
+        if settings.regime == "finetune":
+            from geoloss.training_cli import train_finetune
+
+            train_config = replace(train_config, device="auto")
+            checkpoint = train_finetune(settings.backbone, table, None, train_config, folder,
+                                        short_side=settings.short_side, crop=settings.crop,
+                                        progress=progress)
+            model, _ = features.load_run(checkpoint)
+            test = features.pose_dataset(table, settings.backbone, False, settings.short_side,
+                                         settings.crop)
+            with torch.no_grad():
+                predictions = evaluate.predict(model.eval(), test)
+        elif settings.regime == "heads":
+            model = features.build_model(settings.backbone, seed=spec.seed)
+            checkpoint = features.train_heads(
+                model, table, None, train_config, folder, short_side=settings.short_side,
+                crop=settings.crop, n_crops=settings.n_crops, progress=progress)
+            test = features.extract_features(model, table, "test", settings.short_side,
+                                             settings.crop, progress=progress)
+            with torch.no_grad():
+                predictions = evaluate.predict(features.HeadModel(model).eval(), test)
+        else:
+            raise ValueError(f"regime must be 'heads' or 'finetune', got {settings.regime!r}")
         predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
             folder / "errors.csv", index=False)
         summary = evaluate.summary(predictions).to_dict()
@@ -273,15 +294,17 @@ def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1
     return specs
 
 
-def resolve_dataset(scene: str, profile: str, seed: int = 0) -> Path:
+def resolve_dataset(scene: str, profile: str, seed: int = 0,
+                    frame_scale: float | None = None) -> Path:
     """A chapter's ``scene`` parameter as a dataset folder: a suite scene is rendered at
-    ``profile`` (cached); anything else is a path, relative ones under the data root."""
+    ``profile`` (cached; ``frame_scale`` overrides the profile's share of the thesis' image
+    counts); anything else is a path, relative ones under the data root."""
     from geoloss.errors import DataError
     from geoloss.paths import data_root
     from geoloss.scenes import suite
 
     if scene in suite.SCENES:
-        return suite.render_scene(scene, profile, seed)
+        return suite.render_scene(scene, profile, seed, frame_scale=frame_scale)
     path = Path(scene).expanduser()
     path = path if path.is_absolute() else data_root() / path
     if not path.exists():

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -175,9 +175,11 @@ def camera_for(name: str, profile: str) -> Camera:
     return cam.scaled(_profile(profile).image_scale[cam.name])
 
 
-def _profile(profile: str) -> Profile:
+def _profile(profile: str | Profile) -> Profile:
     from geoloss.errors import GeolossError
 
+    if isinstance(profile, Profile):  # a profile adjusted by render_scene(frame_scale=...)
+        return profile
     if profile not in PROFILES:
         raise GeolossError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     return PROFILES[profile]
@@ -260,7 +262,8 @@ def _render_into(folder: Path, scene: Scene, camera: Camera, plan: list[dict], s
 def _meta(name: str, profile: str, seed: int, camera: Camera, plan: list[dict]) -> dict:
     spec = _spec(name)
     return {
-        "scene": name, "family": spec.family, "extents": spec.extents, "profile": profile, "seed": seed,
+        "scene": name, "family": spec.family, "extents": spec.extents,
+        "profile": _profile(profile).name, "seed": seed,
         "camera": asdict(camera), "K": camera.K.tolist(),
         "sequences": [{"sequence": i["sequence"], "split": i["split"], "kind": i["trajectory"].kind,
                        "region": i["region"], "frames": len(i["trajectory"])} for i in plan],
@@ -270,15 +273,21 @@ def _meta(name: str, profile: str, seed: int, camera: Camera, plan: list[dict]) 
 
 def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Path | None = None,
                  workers: int | None = None, progress: bool = False, shadows: bool | None = None,
-                 mesh: bool = True, overwrite: bool = False) -> Path:
+                 mesh: bool = True, overwrite: bool = False,
+                 frame_scale: float | None = None) -> Path:
     """Render suite scene ``name`` at ``profile`` into the step cache; returns the folder.
 
     The folder is a 7Scenes-layout scene (``seq-XX/frame-XXXXXX.{color.png,depth.png,pose.txt}``,
     ``TrainSplit.txt``, ``TestSplit.txt``) plus ``scene.json`` (camera, sequences) and, with
     ``mesh``, ``mesh.ply``. With ``out`` the result is also copied to ``out`` (replacing it).
     ``shadows``: cast shadow rays (default: the profile's, on only at ``paper``).
+    ``frame_scale``: override the profile's share of the thesis' image counts (e.g. 1/8 for a
+    denser training set than ``book``'s 1/20).
     """
     spec, prof = _spec(name), _profile(profile)
+    if frame_scale is not None:
+        prof = replace(prof, frame_scale=float(frame_scale))
+        profile = prof
     shadows = prof.shadows if shadows is None else bool(shadows)
     config = {"scene": asdict(spec), "profile": asdict(prof), "seed": int(seed), "shadows": bool(shadows),
               "mesh": bool(mesh), "version": SCENES_VERSION}
@@ -294,7 +303,7 @@ def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Pa
 
             write_mesh_ply(folder / "mesh.ply", scene)
 
-    path = cached_dir("scenes", config, build, name=f"{name}-{profile}", overwrite=overwrite)
+    path = cached_dir("scenes", config, build, name=f"{name}-{prof.name}", overwrite=overwrite)
     if out is not None:
         out = Path(out)
         if out.exists():
