@@ -48,17 +48,22 @@ def test_hyperparameter_grid_reuses_the_ids_of_the_rotation_factor():
     assert len(specs) == 3 + 2 + 1 + 2
 
 
-def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
+def tiny_scene(root, frames_per_sequence, seed):
+    """Two sequences (train, test) of random 64×48 frames in the 7Scenes layout."""
     from geoloss import datasets
 
-    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
-    rng = np.random.default_rng(0)
-    root = tmp_path / "scene"
+    rng = np.random.default_rng(seed)
     for seq in (1, 2):
-        for i in range(4):
+        for i in range(frames_per_sequence):
             rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
             datasets.write_7scenes_frame(root, seq, i, rgb, rng.normal(size=3), np.array([1.0, 0, 0, 0]))
     datasets.write_7scenes_splits(root, [1], [2])
+    return root
+
+
+def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    root = tiny_scene(tmp_path / "scene", 4, seed=0)
     settings = ex.HeadsSettings(iterations=3, batch_size=4, short_side=40, crop=32)
     results = ex.run_study(root, [ex.RunSpec("6", 0), ex.RunSpec("6*", 0)], settings, progress=False)
     assert list(results.loss_id) == ["6", "6*"]
@@ -72,21 +77,27 @@ def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     assert again.folder[0] == results.folder[0]  # cached: not retrained
 
 
-
 def test_a_finetune_run_trains_end_to_end(tmp_path, monkeypatch):
-    from geoloss import datasets
-
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
-    rng = np.random.default_rng(1)
-    root = tmp_path / "scene"
-    for seq in (1, 2):
-        for i in range(3):
-            rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-            datasets.write_7scenes_frame(root, seq, i, rgb, rng.normal(size=3), np.array([1.0, 0, 0, 0]))
-    datasets.write_7scenes_splits(root, [1], [2])
+    root = tiny_scene(tmp_path / "scene", 3, seed=1)
     settings = ex.HeadsSettings(regime="finetune", iterations=2, batch_size=3, short_side=40, crop=32)
     results = ex.run_study(root, [ex.RunSpec("0", 0)], settings, progress=False)
     assert results.n_frames[0] == 3 and np.isfinite(results.median_position_m[0])
     assert len((ex.Path(results.folder[0]) / "log.jsonl").read_text().splitlines()) == 2
     with pytest.raises(ValueError, match="regime"):
         ex.run_heads(root, ex.RunSpec("0", 0), ex.HeadsSettings(regime="nope"))
+
+
+def test_mean_pose_baseline(tmp_path):
+    from geoloss import datasets
+
+    root = tmp_path / "scene"
+    rgb = np.zeros((8, 8, 3), np.uint8)
+    quarter = np.array([np.cos(np.pi / 8), 0, np.sin(np.pi / 8), 0])  # 45° about y
+    for i, (p, q) in enumerate([([0, 0, 0], [1.0, 0, 0, 0]), ([2, 0, 0], [1.0, 0, 0, 0])]):
+        datasets.write_7scenes_frame(root, 1, i, rgb, np.array(p, float), np.array(q))
+    datasets.write_7scenes_frame(root, 2, 0, rgb, np.array([1.0, 3, 0]), quarter)
+    datasets.write_7scenes_splits(root, [1], [2])
+    baseline = ex.mean_pose_baseline(root)
+    assert baseline["median_position_m"] == pytest.approx(3.0)
+    assert baseline["median_rotation_deg"] == pytest.approx(45.0)

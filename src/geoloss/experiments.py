@@ -325,3 +325,19 @@ def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0
     names = list(names) if names is not None else list(suite.SCENES)
     return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
             for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}
+
+
+def mean_pose_baseline(dataset: str | Path) -> pd.Series:
+    """What a network that learned nothing would score: every test frame predicted as the mean
+    training pose (mean position; the quaternion of the largest eigenvector of Σ q qᵀ, the
+    chordal mean). Same statistics as :func:`geoloss.evaluate.summary`."""
+    from geoloss import datasets, evaluate
+
+    table = _table(dataset)
+    p, q = datasets.poses_of(table)
+    train = (table["split"] == "train").to_numpy()
+    _, vectors = np.linalg.eigh(q[train].T @ q[train])
+    n_test = int((~train).sum())
+    p_hat = np.tile(p[train].mean(0), (n_test, 1))
+    q_hat = np.tile(vectors[:, -1], (n_test, 1))
+    return evaluate.summary(evaluate.errors(p_hat, q_hat, p[~train], q[~train]))
