@@ -247,6 +247,66 @@ def test_sim3_recovers_a_known_transform():
         assert np.allclose(est.R, sim.R, atol=1e-8) and np.allclose(est.t, sim.t, atol=1e-8)
 
 
+def test_consensus_alignment_ignores_a_flipped_block():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    sim = _random_sim(rng)
+    p = rng.uniform(-2, 2, (40, 3))
+    q = geometry.canonical_quat(rng.normal(0, 1, (40, 4)))
+    p_dst, q_dst = sim.apply_poses(p, q)
+    # SfM registered a run of 12 frames nearly upside down and 40 cm off (seen on synthetic video)
+    flip = geometry.Sim3(1.0, Rotation.from_euler("x", 175, degrees=True).as_matrix(), np.array([0.4, 0, 0]))
+    p_src, q_src = p.copy(), q.copy()
+    p_src[:12], q_src[:12] = flip.apply_poses(p[:12], q[:12])
+    est, mask = pg.consensus_sim3(p_src, q_src, p_dst, q_dst)
+    assert mask[12:].all() and not mask[:12].any()
+    assert est.s == pytest.approx(sim.s, rel=1e-9)
+    assert np.allclose(est.R, sim.R, atol=1e-8) and np.allclose(est.t, sim.t, atol=1e-8)
+    least_squares = pg.sim3_from_poses(p_src, q_src, p_dst, q_dst)
+    assert not np.allclose(least_squares.R, sim.R, atol=1e-2)  # what the consensus is for
+
+
+def test_sequential_pairs_stay_in_sequence_and_add_loop_closures():
+    names = [f"seq-0{s}/frame-{i:06d}.png" for s in (1, 2) for i in range(6)]
+    plain = pg.sequential_pairs(names, overlap=2)
+    assert (0, 1) in plain and (0, 2) in plain and (0, 3) not in plain
+    assert all(names[i][:6] == names[j][:6] for i, j in plain)
+    assert len(plain) == 2 * 9  # 6 frames with the next 2: 2+2+2+2+1 pairs per sequence
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(6, 16))
+    desc = np.r_[base, base + 0.01 * rng.normal(size=(6, 16))]  # frame k of seq-02 looks like k of seq-01
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    loops = set(pg.sequential_pairs(names, 2, desc, loop_k=1)) - set(plain)
+    assert loops == {(k, 6 + k) for k in range(6)}
+    with pytest.raises(ValueError, match="mapper"):
+        pg.SfmOptions(mapper="hierarchical")
+
+
+def test_gravity_and_metric_scale_on_a_real_model(sfm):
+    """On the rendered room (floor at y = 0, y up): the floor the model finds is the true floor,
+    and the scale from the camera height (within 20 %: the floor is sparse) or from one known
+    distance (within 5 %) is the true scale."""
+    rec = pg.load_model(sfm["dir"])
+    truth = pg.align_to_ground_truth(rec, sfm["gt"])
+    gravity, info = pg.gravity_alignment(rec)
+    rest = truth.R @ gravity.R.T  # what is left after gravity alignment: a turn about y
+    assert np.degrees(np.arccos(np.clip((rest @ [0.0, 1.0, 0.0])[1], -1, 1))) < 3.0
+    names, p, _ = pg._camera_centres(rec)
+    gt = sfm["gt"].loc[names]
+    height = float(np.median(gt["py"]))
+    assert info["camera_height"] * truth.s == pytest.approx(height, rel=0.2)
+    metric = pg.scale_from_camera_height(rec, height, gravity)
+    assert metric.s == pytest.approx(truth.s, rel=0.2)
+    a, b = names[0], names[-1]
+    distance = float(np.linalg.norm(gt.loc[a, ["px", "py", "pz"]].to_numpy(float)
+                                    - gt.loc[b, ["px", "py", "pz"]].to_numpy(float)))
+    assert distance > 0.3
+    assert pg.scale_from_distance(rec, a, b, distance).s == pytest.approx(truth.s, rel=0.05)
+    with pytest.raises(GeolossError, match="not registered"):
+        pg.scale_from_distance(rec, a, "seq-09/nothing.png", 1.0)
+
+
 def test_gravity_alignment_finds_the_floor():
     from scipy.spatial.transform import Rotation
 
@@ -338,3 +398,63 @@ def test_cli_parser():
     assert pg._parse_camera(args.camera) == ("PINHOLE", (500.0, 500.0, 320.0, 240.0))
     with pytest.raises(GeolossError, match="--camera"):
         pg._parse_camera("PINHOLE:a,b")
+
+
+def test_cli_sfm_on_a_rendered_video(tmp_path, monkeypatch, capsys):
+    """``geoloss sfm VIDEO --out DIR`` end to end: frames from the MP4, SIFT, matching, mapping,
+    statistics and the point cloud; the model's images are the video's frames by name."""
+    import pandas as pd
+
+    from geoloss import cli
+    from geoloss.scenes import suite
+    from geoloss.scenes.cameras import Camera
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    seq = suite.render_sequence("uwa_lab_rich", 40, kind="handheld", seed=0, camera_scale=1 / 6,
+                                video=True, workers=1)
+    model, params = Camera(**json.loads((seq / "camera.json").read_text())["camera"]).colmap_params()
+    out = tmp_path / "out"
+    rc = cli.main(["sfm", str(seq / "video.mp4"), "--out", str(out), "--every", "1", "--threads", "1",
+                   "--camera", f"{model}:{','.join(f'{v:.6f}' for v in params)}", "--matcher", "exhaustive",
+                   "--max-features", "2048", "--ply"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    stats = pg.SfmStats.read(out)
+    assert stats.n_images == 40 and stats.registered_fraction >= 0.8
+    assert f'"n_registered": {stats.n_registered}' in printed and (out / "sparse.ply").is_file()
+    gt = pd.read_csv(seq / "poses.csv")
+    gt["image"] = "video/" + gt["image"]
+    errors = pg.label_accuracy(pg.load_model(out), gt.set_index("image"))
+    # every registered frame is named as its source frame (the label accuracy itself is tested
+    # on PNG frames above: COLMAP on 40 frames of one short sequence is not always stable)
+    assert errors["registered"].sum() == stats.n_registered
+    assert (out / "images" / "video" / "frames.csv").is_file()
+
+
+def test_cli_export_writes_a_metric_gravity_aligned_training_set(rendered, tmp_path, capsys):
+    """``geoloss sfm FOLDER --export DATASET --camera-height M``: the exported labels are in
+    metres with the floor at y = 0 (the rendered room's own frame up to a turn about y)."""
+    from geoloss import cli
+
+    model, params = rendered["camera"].colmap_params()
+    out, dataset = tmp_path / "out", tmp_path / "dataset"
+    gt = rendered["gt"]
+    height = float(np.median(gt["py"]))
+    argv = ["sfm", str(rendered["root"]), "--out", str(out), "--threads", "1", "--max-features", "2048",
+            "--camera", f"{model}:{','.join(f'{v:.6f}' for v in params)}", "--export", str(dataset),
+            "--camera-height", f"{height:.4f}"]
+    assert cli.main(argv) == 0
+    table = datasets.read_dataset(dataset)
+    assert set(table["split"]) == {"train", "test"} and len(table) == pg.SfmStats.read(out).n_registered
+    # heights above the floor and the length of the walked path are metric
+    assert json.loads((dataset / "export.json").read_text())["sequences"] == {"seq-01": "seq-01",
+                                                                               "seq-02": "seq-02"}
+    p = table.sort_values("image")[["px", "py", "pz"]].to_numpy(float)
+    assert float(np.median(p[:, 1])) == pytest.approx(height, rel=0.01)  # by construction
+    if len(table) == len(gt):  # every frame registered: compare the path lengths of seq-01
+        true_p = gt.sort_index()[["px", "py", "pz"]].to_numpy(float)
+        length = np.linalg.norm(np.diff(p[:20], axis=0), axis=1).sum()
+        assert length == pytest.approx(np.linalg.norm(np.diff(true_p[:20], axis=0), axis=1).sum(), rel=0.05)
+    assert "scale" in capsys.readouterr().out
+    with pytest.raises(DataError, match="exists"):
+        pg.export_training_set(out, dataset)

@@ -19,5 +19,5 @@ notebooks:
     lr: 0.001
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 5, seeds: [0, 1], iterations: 300, timing_frames: [40, 80, 160], building_frames: 40, building_stride: 10, photo_frames: 120}
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}

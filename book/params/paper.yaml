@@ -21,5 +21,5 @@ notebooks:
     lr: 0.0001
   0.2-building-photogrammetry: {frames: 200, camera_scale: 0.25, stride: 5}
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, timing_frames: [100, 250, 500, 1000], building_frames: 200, building_stride: 5, photo_frames: 1000}
+  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
   scenes: {sfm_frames: 300, sfm_size: 480}   # exhaustive matching: 4x the book's pairs

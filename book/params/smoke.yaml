@@ -6,5 +6,5 @@ notebooks:
     suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
   0.2-building-photogrammetry: {}
   0.3-room-photogrammetry-plain: {}
-  1.1-room-photogrammetry-rich: {}
+  1.1-room-photogrammetry-rich: {timing_frames: [20], timing_sequences: 2}  # exercises every matcher
   scenes: {sfm_frames: 60, sfm_size: 320}

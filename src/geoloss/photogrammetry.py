@@ -68,6 +68,7 @@ __all__ = [
     "accuracy_summary",
     "add_subcommand",
     "align_to_ground_truth",
+    "consensus_sim3",
     "apply_sim3_to_model",
     "building_experiments",
     "capture",
@@ -75,6 +76,7 @@ __all__ = [
     "database_statistics",
     "dense_reconstruction",
     "export_7scenes",
+    "export_training_set",
     "export_point_cloud",
     "experiments_table",
     "extract_frames",
@@ -92,6 +94,7 @@ __all__ = [
     "read_ground_truth",
     "reconstruct",
     "retrieval_pairs",
+    "sequential_pairs",
     "run_experiment",
     "run_sfm",
     "scale_from_camera_height",
@@ -107,11 +110,12 @@ __all__ = [
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MATCHERS = ("exhaustive", "sequential", "retrieval")
+MAPPERS = ("incremental", "global")
 #: verified image pairs need at least this many inlier matches (COLMAP's ``min_num_inliers``)
 MIN_INLIERS = 15
 #: below this share of registered frames :func:`run_sfm` warns (nerfstudio's threshold)
 MIN_REGISTERED_FRACTION = 0.8
-_SFM_VERSION = 1
+_SFM_VERSION = 2
 
 #: The thesis' ``tab:sfmresults`` (thesis lines 731-757): SfM statistics "extracted directly from
 #: SQL databases produced by COLMAP". Matched pairs of row 3 (5.21e6) are ~all 5.40e6 pairs of
@@ -352,8 +356,17 @@ class SfmOptions:
     COLMAP pixel centres, shared by all images and kept fixed; ``None`` lets COLMAP estimate one
     ``SIMPLE_RADIAL`` camera (focal guess 1.2 × the larger side) and refine it.
     ``overlap``: sequential matching pairs each frame with the next ``overlap`` frames of its
-    sequence. ``retrieval_k``: retrieval matching pairs each frame with its ``k`` nearest frames
-    by global descriptor (cosine). ``max_features``: SIFT features per image.
+    sequence; ``loop_k`` adds each frame's ``loop_k`` nearest frames of *other* sequences by
+    global descriptor (COLMAP's loop detection, with the retrieval descriptor: without it the
+    sequences of a multi-sequence capture never meet). ``retrieval_k``: retrieval matching pairs
+    each frame with its ``k`` nearest frames by global descriptor (cosine). ``max_features``:
+    SIFT features per image. ``mapper``: ``incremental`` (COLMAP's, as in the thesis) or
+    ``global`` (GLOMAP's rotation averaging + global positioning, faster on many frames);
+    for it ``tracks_per_image`` (0 = all) keeps, longest first, only as many tracks as give each
+    image that many (a smaller problem for positioning and bundle adjustment) and
+    ``ba_iterations`` sets the rounds of bundle adjustment with outlier filtering (GLOMAP: 3);
+    ``retriangulate=False`` skips GLOMAP's final re-triangulation and refinement (on 1000 frames
+    of the rich room: 40 % of the wall time).
     ``num_threads``: -1 = all cores. ``seed``: COLMAP's PRNG (BA stays nondeterministic).
     ``init_min_inliers`` / ``abs_pose_min_inliers``: inliers COLMAP needs for its initial pair
     and to register a further image (its defaults 100 / 30 suit megapixel photos; small frames
@@ -365,6 +378,11 @@ class SfmOptions:
     camera: tuple[str, tuple[float, ...]] | None = None
     overlap: int = 10
     retrieval_k: int = 20
+    loop_k: int = 5
+    mapper: str = "incremental"
+    tracks_per_image: int = 0
+    ba_iterations: int = 3
+    retriangulate: bool = True
     min_inliers: int = MIN_INLIERS
     num_threads: int = -1
     seed: int = 0
@@ -374,6 +392,8 @@ class SfmOptions:
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
             raise ValueError(f"unknown matcher {self.matcher!r}; choose one of {', '.join(MATCHERS)}")
+        if self.mapper not in MAPPERS:
+            raise ValueError(f"unknown mapper {self.mapper!r}; choose one of {', '.join(MAPPERS)}")
         if self.camera is not None:
             object.__setattr__(self, "camera", (str(self.camera[0]), tuple(float(v) for v in self.camera[1])))
 
@@ -546,6 +566,24 @@ def retrieval_pairs(descriptors: np.ndarray, k: int) -> list[tuple[int, int]]:
     return sorted(pairs)
 
 
+def sequential_pairs(names: Sequence[str], overlap: int, descriptors: np.ndarray | None = None,
+                     loop_k: int = 0) -> list[tuple[int, int]]:
+    """Unique pairs ``(i, j)``, ``i < j``, of sequential matching: each frame with the next
+    ``overlap`` frames of its own sequence (``names`` sorted, ``seq/frame`` names), plus, with
+    ``descriptors``, each frame's ``loop_k`` most similar frames of other sequences (loop
+    closures that join the sequences into one model)."""
+    seq = [_sequence_of(nm) for nm in names]
+    n = len(names)
+    pairs = {(i, j) for i in range(n) for j in range(i + 1, min(i + 1 + overlap, n)) if seq[i] == seq[j]}
+    if descriptors is not None and loop_k > 0 and n > 1:
+        sim = descriptors @ descriptors.T
+        sim[np.equal.outer(seq, seq)] = -np.inf  # other sequences only
+        k = min(loop_k, n - 1)
+        nn = np.argpartition(-sim, k - 1, axis=1)[:, :k]
+        pairs |= {(min(i, int(j)), max(i, int(j))) for i in range(n) for j in nn[i] if np.isfinite(sim[i, j])}
+    return sorted(pairs)
+
+
 def _match(db: Path, image_dir: Path, work_dir: Path, opts: SfmOptions, names: list[str]) -> None:
     import pycolmap
 
@@ -561,11 +599,9 @@ def _match(db: Path, image_dir: Path, work_dir: Path, opts: SfmOptions, names: l
     if opts.matcher == "sequential":
         # COLMAP's sequential matcher orders by image name and pairs across sequence borders
         # too; pair within each sequence ourselves (the next `overlap` frames)
-        pairs = []
-        for i, a in enumerate(names):
-            for b in names[i + 1:i + 1 + opts.overlap]:
-                if _sequence_of(a) == _sequence_of(b):
-                    pairs.append((a, b))
+        several = len({_sequence_of(nm) for nm in names}) > 1
+        desc = global_descriptors(image_dir, names) if opts.loop_k > 0 and several else None
+        pairs = [(names[i], names[j]) for i, j in sequential_pairs(names, opts.overlap, desc, opts.loop_k)]
     else:
         desc = global_descriptors(image_dir, names)
         pairs = [(names[i], names[j]) for i, j in retrieval_pairs(desc, opts.retrieval_k)]
@@ -575,6 +611,49 @@ def _match(db: Path, image_dir: Path, work_dir: Path, opts: SfmOptions, names: l
     pairing.match_list_path = pairs_file
     pycolmap.match_image_pairs(db, matching_options=matching, pairing_options=pairing,
                                verification_options=verification, device=cpu)
+
+
+def _map(db: Path, image_dir: Path, out: Path, opts: SfmOptions, progress: bool) -> dict:
+    import pycolmap
+
+    fixed_camera = opts.camera is not None
+    if opts.mapper == "global":
+        options = pycolmap.GlobalPipelineOptions()
+        options.num_threads = opts.num_threads
+        options.random_seed = opts.seed
+        options.min_num_matches = opts.min_inliers
+        mapper = options.mapper
+        mapper.num_threads = opts.num_threads
+        mapper.random_seed = opts.seed
+        mapper.ba_num_iterations = opts.ba_iterations
+        mapper.skip_retriangulation = not opts.retriangulate
+        if opts.tracks_per_image > 0:
+            mapper.track_required_tracks_per_view = opts.tracks_per_image
+        mapper.global_positioning.use_gpu = False
+        mapper.bundle_adjustment.ceres.use_gpu = False
+        if fixed_camera:
+            mapper.bundle_adjustment.refine_focal_length = False
+            mapper.bundle_adjustment.refine_principal_point = False
+            mapper.bundle_adjustment.refine_extra_params = False
+        return pycolmap.global_mapping(db, image_dir, out, options=options)
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.num_threads = opts.num_threads
+    mapping.random_seed = opts.seed
+    mapping.min_num_matches = opts.min_inliers
+    mapping.mapper.init_min_num_inliers = opts.init_min_inliers
+    mapping.mapper.abs_pose_min_num_inliers = opts.abs_pose_min_inliers
+    if fixed_camera:
+        mapping.ba_refine_focal_length = False
+        mapping.ba_refine_principal_point = False
+        mapping.ba_refine_extra_params = False
+    n_reg = [0]
+
+    def on_image() -> None:
+        n_reg[0] += 1
+        if progress and n_reg[0] % 50 == 0:
+            _say(progress, f"  {n_reg[0]} images registered")
+
+    return pycolmap.incremental_mapping(db, image_dir, out, options=mapping, next_image_callback=on_image)
 
 
 def run_sfm(image_dir: str | Path, work_dir: str | Path,
@@ -642,28 +721,10 @@ def run_sfm(image_dir: str | Path, work_dir: str | Path,
     db_stats = database_statistics(db, opts.min_inliers)
     _say(progress, f"{db_stats['n_matched_pairs']} verified pairs ({seconds['match']:.1f} s); mapping")
 
-    mapping = pycolmap.IncrementalPipelineOptions()
-    mapping.num_threads = opts.num_threads
-    mapping.random_seed = opts.seed
-    mapping.min_num_matches = opts.min_inliers
-    mapping.mapper.init_min_num_inliers = opts.init_min_inliers
-    mapping.mapper.abs_pose_min_num_inliers = opts.abs_pose_min_inliers
-    if opts.camera is not None:
-        mapping.ba_refine_focal_length = False
-        mapping.ba_refine_principal_point = False
-        mapping.ba_refine_extra_params = False
-    n_reg = [0]
-
-    def on_image() -> None:
-        n_reg[0] += 1
-        if progress and n_reg[0] % 50 == 0:
-            _say(progress, f"  {n_reg[0]} images registered")
-
     t0 = time.perf_counter()
     (work_dir / "models").mkdir()
     with _stderr_to(log):
-        models = pycolmap.incremental_mapping(db, image_dir, work_dir / "models", options=mapping,
-                                              next_image_callback=on_image)
+        models = _map(db, image_dir, work_dir / "models", opts, progress)
     seconds["map"] = time.perf_counter() - t0
     ranked = sorted(models.values(), key=lambda r: r.num_reg_images(), reverse=True)
     failure = ""
@@ -851,9 +912,11 @@ def gravity_from_points(points: np.ndarray, p: np.ndarray, q: np.ndarray, seed: 
                         threshold: float | None = None) -> tuple[geometry.Sim3, dict]:
     """Rigid transform (``s = 1``) putting the floor plane at ``y = 0``, ``y`` up, cameras above.
 
-    The cameras' mean "up" (−y of an upright OpenCV camera, poses ``p, q``) is the first guess of
-    gravity; the floor is the RANSAC plane (:func:`fit_plane_ransac`) within 30° of it fitted to
-    the lowest 30 % of the points below the cameras (the floor rather than a table top).
+    The direction perpendicular to every camera's x axis (level cameras: no roll; poses ``p, q``,
+    signed like their mean −y) is the first guess of gravity; the floor is the RANSAC plane
+    (:func:`fit_plane_ransac`) within 3° of it fitted to
+    the lowest dense layer of the points below the cameras (the floor rather than a table top,
+    and not the few stray points below it).
     ``threshold`` (model units) defaults to 1 % of the points' extent. The cameras' median x, z
     go to 0. Returns the :class:`~geoloss.geometry.Sim3` and ``{"floor_points", "camera_height",
     "tilt_deg"}`` (inliers of the floor, the cameras' median height above it in model units, the
@@ -864,16 +927,46 @@ def gravity_from_points(points: np.ndarray, p: np.ndarray, q: np.ndarray, seed: 
     if len(p) < 2 or len(xyz) < 10:
         raise SfmError(f"too few cameras ({len(p)}) or points ({len(xyz)}) to find the floor",
                        stage="align/gravity")
-    up_guess = -np.mean(geometry.quat_to_matrix(q)[:, :, 1], axis=0)
+    R_c2w = geometry.quat_to_matrix(q)
+    up_guess = -np.mean(R_c2w[:, :, 1], axis=0)
+    # a hand-held or robot camera barely rolls: its x axis (right) is level, so "up" is the
+    # direction most perpendicular to every camera's x axis (the mean "up" above is biased by
+    # the cameras' pitch; this is not)
+    x_axes = R_c2w[:, :, 0]
+    rng = np.random.default_rng(seed)
+    best = np.zeros(len(x_axes), bool)
+    for _ in range(200 if len(x_axes) >= 3 else 0):  # RANSAC: two x axes span the level plane
+        i, j = rng.choice(len(x_axes), 2, replace=False)
+        normal = np.cross(x_axes[i], x_axes[j])
+        if np.linalg.norm(normal) < math.sin(math.radians(10.0)):
+            continue  # nearly parallel x axes: the plane they span is ill-defined
+        normal /= np.linalg.norm(normal)
+        level = np.abs(x_axes @ normal) <= math.sin(math.radians(2.0))
+        if level.sum() > best.sum():
+            best = level
+    if best.sum() >= max(3, 0.3 * len(x_axes)):  # wrongly registered frames do not tilt it
+        _, sv, Vt = np.linalg.svd(x_axes[best], full_matrices=False)
+        if sv[-1] < 0.5 * sv[-2]:
+            up_guess = Vt[-1] * np.sign(Vt[-1] @ up_guess)
     up_guess /= np.linalg.norm(up_guess)
     below = xyz[xyz @ up_guess < np.median(p @ up_guess)]
     if len(below) < 10:
         raise SfmError("no points below the cameras: the floor is not in the model", stage="align/gravity")
     lo, hi = np.percentile(xyz, [5, 95], axis=0)
     thr = threshold if threshold is not None else 0.01 * float(np.linalg.norm(hi - lo))
-    low = below[below @ up_guess <= np.percentile(below @ up_guess, 30)]
+    # the floor: the lowest layer (along the cameras' up) that holds a fair share of the points
+    # below the cameras -- not the lowest 30 % of them, which a sparse floor does not fill
+    h = below @ up_guess
+    edges = np.arange(np.percentile(h, 0.5), h.max() + 2 * thr, 2 * thr)
+    counts, _ = np.histogram(h, edges)
+    dense = np.flatnonzero(counts >= max(5, 0.002 * len(h)))
+    if len(dense):
+        floor_h = 0.5 * (edges[dense[0]] + edges[dense[0] + 1])
+        low = below[np.abs(h - floor_h) <= 3 * thr]
+    else:
+        low = below[h <= np.percentile(h, 30)]
     n, d, _ = fit_plane_ransac(low if len(low) >= 10 else below, thr, np.random.default_rng(seed),
-                               normal_hint=up_guess)
+                               normal_hint=up_guess, max_angle_deg=3.0)
     inliers = np.abs(xyz @ n + d) < thr
     R = _rotation_between(n, np.array([0.0, 1.0, 0.0]))
     # after rotating, the floor is y = -d: lift it to 0, centre the cameras in x and z
@@ -978,13 +1071,52 @@ def sim3_from_poses(p_src: np.ndarray, q_src: np.ndarray, p_dst: np.ndarray, q_d
     return geometry.Sim3(scale, R, y.mean(0) - scale * x.mean(0))
 
 
+def consensus_sim3(p_src: np.ndarray, q_src: np.ndarray, p_dst: np.ndarray, q_dst: np.ndarray,
+                   max_rotation_deg: float = 5.0, max_position_rel: float = 0.05,
+                   n_rounds: int = 3) -> tuple[geometry.Sim3, np.ndarray]:
+    """Sim(3) fitted to the largest group of cameras that agree, and that group (a mask).
+
+    Each camera alone proposes the rotation ``R_i = R(q_dst_i) R(q_src_i)^T``; the proposal shared
+    (within ``max_rotation_deg``) by the most cameras wins and :func:`sim3_from_poses` is fitted
+    to them. Then ``n_rounds`` times: keep the cameras within ``max_position_rel`` × the extent
+    of ``p_dst`` (90th-percentile spread) and ``max_rotation_deg`` after the fit, refit. Frames
+    that SfM registered in a wrong place (flipped, or stitched at the wrong scale) then show up
+    as large errors instead of dragging every other label off.
+    """
+    p_src, p_dst = np.asarray(p_src, float), np.asarray(p_dst, float)
+    R_i = np.einsum("nij,nkj->nik", geometry.quat_to_matrix(q_dst), geometry.quat_to_matrix(q_src))
+    n = len(R_i)
+    cos_max = math.cos(math.radians(max_rotation_deg))
+    candidates = np.arange(n) if n <= 400 else np.random.default_rng(0).choice(n, 400, replace=False)
+    # angle(R_i, R_j) <= t  <=>  trace(R_i^T R_j) >= 1 + 2 cos t
+    traces = np.einsum("cji,nji->cn", R_i[candidates], R_i)
+    agree = traces >= 1 + 2 * cos_max
+    mask = agree[int(np.argmax(agree.sum(1)))]
+    if mask.sum() < 3:
+        mask = np.ones(n, bool)
+    lo, hi = np.percentile(p_dst, [5, 95], axis=0)
+    tol = max_position_rel * max(float(np.linalg.norm(hi - lo)), 1e-9)
+    sim = sim3_from_poses(p_src[mask], np.asarray(q_src)[mask], p_dst[mask], np.asarray(q_dst)[mask])
+    for _ in range(n_rounds):
+        p2, q2 = sim.apply_poses(p_src, q_src)
+        ok = (np.linalg.norm(p2 - p_dst, axis=1) <= tol) & \
+             (geometry.rotation_error_deg(q2, q_dst) <= max_rotation_deg)
+        if ok.sum() < 3 or (ok == mask).all():
+            break
+        mask = ok
+        sim = sim3_from_poses(p_src[mask], np.asarray(q_src)[mask], p_dst[mask], np.asarray(q_dst)[mask])
+    return sim, mask
+
+
 def align_to_ground_truth(rec: Any, ground_truth: pd.DataFrame, robust: bool = True,
                           use_rotations: bool = True) -> geometry.Sim3:
-    """Sim(3) from the model's frame to the ground truth's (:func:`sim3_from_poses`).
+    """Sim(3) from the model's frame to the ground truth's.
 
-    ``ground_truth``: indexed by image name with ``px..pz, qw..qz``. With ``robust`` the fit is
-    repeated on the 90 % of cameras closest after the first fit (wrongly registered frames do
-    not pull it).
+    ``ground_truth``: indexed by image name with ``px..pz, qw..qz``. With ``robust`` (default)
+    the fit is :func:`consensus_sim3`: the largest group of cameras that agree decides, so that
+    wrongly registered frames (COLMAP sometimes registers a run of low-parallax frames flipped)
+    count as wrong labels rather than pulling every label off. Otherwise one least-squares fit
+    to all cameras (:func:`sim3_from_poses`).
     """
     names, p, q = _camera_centres(rec)
     keep = [i for i, nm in enumerate(names) if nm in ground_truth.index]
@@ -994,20 +1126,16 @@ def align_to_ground_truth(rec: Any, ground_truth: pd.DataFrame, robust: bool = T
     src_p, src_q = p[keep], q[keep]
     dst_p = gt[["px", "py", "pz"]].to_numpy(float)
     dst_q = gt[["qw", "qx", "qy", "qz"]].to_numpy(float)
-    sim = sim3_from_poses(src_p, src_q, dst_p, dst_q, use_rotations)
-    if robust and len(keep) >= 10:
-        err = np.linalg.norm(sim.apply_points(src_p) - dst_p, axis=1)
-        ok = err <= np.quantile(err, 0.9)
-        sim = sim3_from_poses(src_p[ok], src_q[ok], dst_p[ok], dst_q[ok], use_rotations)
-    return sim
+    if robust and use_rotations:
+        return consensus_sim3(src_p, src_q, dst_p, dst_q)[0]
+    return sim3_from_poses(src_p, src_q, dst_p, dst_q, use_rotations)
 
 
 def label_accuracy(rec: Any, ground_truth: pd.DataFrame, sim: geometry.Sim3 | None = None) -> pd.DataFrame:
     """Per image: the SfM label's error against ground truth after ``sim`` (default: the Sim(3)
     of :func:`align_to_ground_truth`). Frames COLMAP did not register have infinite error.
 
-    Columns: ``image, registered, position_error_m, rotation_error_deg``;
-    ``df.attrs["sim3"]`` is the alignment used.
+    Columns: ``image, registered, position_error_m, rotation_error_deg``.
     """
     import pandas as pd
 
@@ -1024,16 +1152,17 @@ def label_accuracy(rec: Any, ground_truth: pd.DataFrame, sim: geometry.Sim3 | No
         else:
             rows.append({"image": nm, "registered": False, "position_error_m": math.inf,
                          "rotation_error_deg": math.inf})
-    df = pd.DataFrame(rows)
-    df.attrs["sim3"] = sim
-    return df
+    return pd.DataFrame(rows)
 
 
-def accuracy_summary(errors: pd.DataFrame) -> dict[str, float]:
+def accuracy_summary(errors: pd.DataFrame, within_m: float = 0.05, within_deg: float = 2.0) -> dict[str, float]:
     """Median position (cm) and rotation (°) errors of all frames (unregistered = infinite),
-    and of the registered frames only."""
+    and of the registered frames only; ``within``: the fraction of all frames whose label is
+    within ``within_m`` and ``within_deg`` of the truth (5 cm / 2°: usable training labels)."""
     reg = errors[errors["registered"]]
+    good = (errors["position_error_m"] <= within_m) & (errors["rotation_error_deg"] <= within_deg)
     return {
+        "within": float(good.mean()) if len(errors) else 0.0,
         "median_position_cm": 100 * float(np.median(errors["position_error_m"])),
         "median_rotation_deg": float(np.median(errors["rotation_error_deg"])),
         "median_position_cm_registered": 100 * float(np.median(reg["position_error_m"])) if len(reg) else math.inf,
@@ -1110,6 +1239,34 @@ def export_7scenes(sfm_dir: str | Path, out_dir: str | Path, sim: geometry.Sim3 
             "sim3": None if sim is None else {"s": sim.s, "R": np.asarray(sim.R).tolist(),
                                               "t": np.asarray(sim.t).tolist()}}
     (out_dir / "export.json").write_text(json.dumps(meta, indent=1))
+    return out_dir
+
+
+def export_training_set(sfm_dir: str | Path, out_dir: str | Path, camera_height_m: float | None = None,
+                        test_sequences: int = 1, seed: int = 0) -> Path:
+    """Your own footage → a training set: the largest model gravity-aligned (floor at ``y = 0``,
+    ``y`` up, :func:`gravity_alignment`), in metres when ``camera_height_m`` is given
+    (:func:`scale_from_camera_height`), exported with :func:`export_7scenes`. Written atomically
+    (a temporary folder renamed into place); an existing ``out_dir`` is refused."""
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        raise DataError("[export] the output folder exists; remove it or choose another", path=out_dir)
+    rec = load_model(sfm_dir)
+    sim, info = gravity_alignment(rec, seed=seed)
+    if camera_height_m is not None:
+        sim = scale_from_camera_height(rec, camera_height_m, sim)
+        _say(True, f"floor: {info['floor_points']} points, tilt {info['tilt_deg']:.1f}° from the "
+                   f"cameras' up; scale {sim.s:.4g} m per model unit")
+    else:
+        _say(True, "no camera height given: poses are gravity-aligned but in model units, not metres")
+    tmp = out_dir.with_name(f".{out_dir.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        export_7scenes(sfm_dir, tmp, sim=sim, test_sequences=test_sequences)
+        os.replace(tmp, out_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    _say(True, f"training set: {out_dir}")
     return out_dir
 
 
@@ -1466,6 +1623,7 @@ def experiments_table(experiments_by_label: Mapping[str, Experiment]) -> pd.Data
                      "points": r["n_points3D"], "verified pairs": r["n_matched_pairs"],
                      "labels: median cm": r.get("median_position_cm_registered", math.nan),
                      "labels: median °": r.get("median_rotation_deg_registered", math.nan),
+                     "labels ≤ 5 cm, 2°": r.get("within", math.nan),
                      "SfM s": r["seconds"], "failure": r["failure"]})
     return pd.DataFrame(rows)
 
@@ -1535,11 +1693,14 @@ def video_experiment(scene: str = "uwa_lab_rich", n_sequences: int = 15, frames:
 def timing_study(scene: str = "uwa_lab_rich", frame_counts: Sequence[int] = (20, 40, 80),
                  matchers: Sequence[str] = MATCHERS, n_sequences: int = 2, camera_scale: float = 1 / 6,
                  stride: int = 5, options: SfmOptions = SfmOptions(), seed: int = 0,
+                 mappers: Sequence[str] | None = None, exhaustive_max: int | None = None,
                  progress: bool = False) -> pd.DataFrame:
-    """SfM wall time against the number of frames for each matcher (cached runs keep the wall
-    times they were built with). Frames: the first ``n / n_sequences`` of each of
-    ``n_sequences`` hand-held sequences. Columns: ``matcher, frames, seconds, extract_s,
-    match_s, map_s, registered_fraction, verified_pairs, label_cm, label_deg``."""
+    """SfM wall time against the number of frames for each matcher and mapper (cached runs keep
+    the wall times they were built with). Frames: the first ``n / n_sequences`` of each of
+    ``n_sequences`` hand-held sequences. ``mappers`` default to ``options.mapper``; exhaustive
+    matching is skipped above ``exhaustive_max`` frames. Columns: ``matcher, mapper, frames,
+    seconds, extract_s, match_s, map_s, registered_fraction, models, verified_pairs, label_cm,
+    label_deg`` (medians over all frames, unregistered = infinite)."""
     import pandas as pd
 
     longest = max(frame_counts)
@@ -1549,16 +1710,20 @@ def timing_study(scene: str = "uwa_lab_rich", frame_counts: Sequence[int] = (20,
     rows = []
     for n in frame_counts:
         images = merge_captures([base], first_frames=math.ceil(n / n_sequences))
-        for m in matchers:
-            exp = run_experiment(images, SfmOptions(**{**asdict(options), "matcher": m}),
-                                 name=f"{scene}-timing-{n}-{m}", progress=progress)
-            st = exp.stats
-            rows.append({"matcher": m, "frames": st.n_images, "seconds": sum(st.seconds.values()),
-                         "extract_s": st.seconds.get("extract"), "match_s": st.seconds.get("match"),
-                         "map_s": st.seconds.get("map"), "registered_fraction": st.registered_fraction,
-                         "verified_pairs": st.n_matched_pairs,
-                         "label_cm": (exp.accuracy or {}).get("median_position_cm", math.inf),
-                         "label_deg": (exp.accuracy or {}).get("median_rotation_deg", math.inf)})
+        for mapper in mappers or [options.mapper]:
+            for m in matchers:
+                if m == "exhaustive" and exhaustive_max is not None and n > exhaustive_max:
+                    continue
+                opts = SfmOptions(**{**asdict(options), "matcher": m, "mapper": mapper})
+                exp = run_experiment(images, opts, name=f"{scene}-timing-{n}-{m}-{mapper}", progress=progress)
+                st = exp.stats
+                rows.append({"matcher": m, "mapper": mapper, "frames": st.n_images,
+                             "seconds": sum(st.seconds.values()), "extract_s": st.seconds.get("extract"),
+                             "match_s": st.seconds.get("match"), "map_s": st.seconds.get("map"),
+                             "registered_fraction": st.registered_fraction, "models": st.n_models,
+                             "verified_pairs": st.n_matched_pairs,
+                             "label_cm": (exp.accuracy or {}).get("median_position_cm", math.inf),
+                             "label_deg": (exp.accuracy or {}).get("median_rotation_deg", math.inf)})
     return pd.DataFrame(rows)
 
 
@@ -1621,13 +1786,17 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
                             progress=True)
     opts = SfmOptions(matcher=args.matcher, max_features=args.max_features,
                       camera=_parse_camera(args.camera), overlap=args.overlap,
-                      retrieval_k=args.retrieval_k, num_threads=args.threads)
+                      retrieval_k=args.retrieval_k, loop_k=args.loop_k, mapper=args.mapper,
+                      num_threads=args.threads)
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         stats = run_sfm(images, out, options=opts, progress=True)
     if args.ply:
         export_point_cloud(out, out / "sparse.ply")
     dense_reconstruction(out) if args.dense else None
+    if args.export:
+        export_training_set(out, args.export, camera_height_m=args.camera_height,
+                            test_sequences=args.test_sequences)
     print(json.dumps({k: v for k, v in stats.as_dict().items() if k != "registered_per_sequence"}, indent=1))
     print(f"model: {out / 'model'}   log: {out / 'colmap.log'}")
     return 0
@@ -1637,7 +1806,7 @@ def add_subcommand(subparsers: Any) -> None:
     """``geoloss sfm INPUT... --out DIR``: videos and/or image folders → a COLMAP model."""
     p = subparsers.add_parser(
         "sfm", help="structure from motion (pycolmap) on videos or image folders",
-        description="Frames from videos (every k-th), SIFT, matching and incremental mapping. "
+        description="Frames from videos (every k-th), SIFT, matching and mapping. "
                     "Writes DIR/images/<input>/, DIR/database.db, DIR/model/ (the largest model), "
                     "DIR/models/, DIR/colmap.log and DIR/stats.json.")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="video files and/or image folders")
@@ -1656,6 +1825,17 @@ def add_subcommand(subparsers: Any) -> None:
     p.add_argument("--max-features", type=int, default=4096, help="SIFT features per image")
     p.add_argument("--overlap", type=int, default=10, help="sequential: frames paired ahead")
     p.add_argument("--retrieval-k", type=int, default=20, help="retrieval: neighbours per frame")
+    p.add_argument("--loop-k", type=int, default=5,
+                   help="sequential: loop-closure pairs per frame with other sequences (0: none)")
+    p.add_argument("--mapper", choices=MAPPERS, default="incremental",
+                   help="incremental (COLMAP, as in the thesis) or global (GLOMAP; faster on many frames)")
+    p.add_argument("--export", default=None, metavar="DATASET",
+                   help="also write a 7Scenes-layout training set here (gravity-aligned: floor y = 0, y up)")
+    p.add_argument("--camera-height", type=float, default=None, metavar="M",
+                   help="--export: the camera's height above the floor in metres (metric scale); "
+                        "without it the poses stay in model units")
+    p.add_argument("--test-sequences", type=int, default=1,
+                   help="--export: the last N inputs form the test split (default 1)")
     p.add_argument("--threads", type=int, default=-1, help="threads (-1: all cores)")
     p.add_argument("--ply", action="store_true", help="also write DIR/sparse.ply")
     p.add_argument("--dense", action="store_true", help="PatchMatch stereo + fusion (needs CUDA)")

@@ -290,26 +290,36 @@ def plot_sfm_clouds(runs: Mapping, sims: Mapping | None = None, ncols: int = 3):
     return fig
 
 
-def plot_sfm_timing(timing: pd.DataFrame, ax=None):
-    """SfM wall time (s) against the number of frames, one line per matcher (log-log axes).
+def plot_sfm_timing(timing: pd.DataFrame, ax=None, target_s: float | None = 600.0):
+    """SfM wall time (s) against the number of frames, one line per matcher (and mapper, when
+    there are several), log-log axes; ``target_s`` a dashed line (the issue's 10 minutes).
 
-    ``timing``: columns ``matcher, frames, seconds`` and optionally ``registered_fraction``
-    (printed beside each point, in %).
+    ``timing``: columns ``matcher, frames, seconds`` and optionally ``mapper`` and
+    ``registered_fraction`` (printed beside each point, in %).
     """
     import matplotlib.pyplot as plt
     import seaborn as sns
 
     if ax is None:
-        _, ax = plt.subplots(figsize=(5, 3.5))
-    sns.lineplot(data=timing, x="frames", y="seconds", hue="matcher", marker="o", ax=ax)
-    if "registered_fraction" in timing:
-        for row in timing.itertuples(index=False):
+        _, ax = plt.subplots(figsize=(5.5, 3.8))
+    data = timing.copy()
+    data["method"] = data["matcher"]
+    if "mapper" in data and data["mapper"].nunique() > 1:
+        data["method"] = data["matcher"] + " / " + data["mapper"]
+    sns.lineplot(data=data, x="frames", y="seconds", hue="method", marker="o", ax=ax)
+    if "registered_fraction" in data:
+        for row in data.itertuples(index=False):
             ax.annotate(f"{100 * row.registered_fraction:.0f}%", (row.frames, row.seconds),
                         textcoords="offset points", xytext=(4, 4), fontsize=7)
+    if target_s:
+        ax.axhline(target_s, ls="--", color="0.5", lw=1)
+        ax.annotate(f"{target_s / 60:.0f} min", (data["frames"].min(), target_s),
+                    textcoords="offset points", xytext=(2, 3), fontsize=7, color="0.4")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("frames")
     ax.set_ylabel("SfM wall time (s)")
+    ax.legend(title=None, fontsize=8)
     return ax
 
 
