@@ -1478,8 +1478,9 @@ def capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str = "han
     from geoloss.scenes.trajectories import handheld, survey
 
     spec = suite.SCENES[scene] if scene in suite.SCENES else suite._spec(scene)
-    config = {"scene": scene, "n": n_sequences, "frames": frames, "kind": kind, "scale": camera_scale,
-              "seed": seed, "region": region, "stride": stride, "version": getattr(suite, "SCENES_VERSION", 1)}
+    config = {"scene": scene, "spec": asdict(spec), "n": n_sequences, "frames": frames, "kind": kind,
+              "scale": camera_scale, "seed": seed, "region": region, "stride": stride,
+              "version": getattr(suite, "SCENES_VERSION", 1)}
 
     def build(folder: Path) -> None:
         from geoloss.scenes.cameras import get_camera

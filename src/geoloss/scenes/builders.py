@@ -239,6 +239,10 @@ class Room:
     lamps: tuple[int, int] = (2, 2)
     light_intensity: float = 0.75
     openings: dict = field(default_factory=dict)  # wall index -> [(s0, s1, bottom, top)]
+    # every wall and the floor get their own texture laid once across them (no tile repeats):
+    # a tile repeated every 1.5 m on every wall gives SIFT identical features on different walls,
+    # and exhaustive matching then verifies false pairs that fold a reconstruction
+    unique_surfaces: bool = False
 
 
 def _room_walls(r: Room) -> list[_Wall]:
@@ -275,7 +279,8 @@ def _add_room_shell(ctx: _Ctx, r: Room) -> list[_Wall]:
     floor_kind = {"carpet": ("carpet", (1.0, 1.0)), "wood": ("wood", (1.6, 1.6)),
                   "tiles": ("floor_tiles", (1.2, 1.2)), "plain": ("plain", (1.0, 1.0))}[r.floor]
     spec_floor = 0.25 * r.specular if r.floor in ("tiles", "wood") else 0.0
-    fmat = ctx.mat(floor_kind[0], floor_kind[1], seed=ctx.seed_for("floor"), specular=spec_floor, shininess=60)
+    floor_tile = (w, d) if r.unique_surfaces else floor_kind[1]
+    fmat = ctx.mat(floor_kind[0], floor_tile, seed=ctx.seed_for("floor"), specular=spec_floor, shininess=60)
     mb.quad((x0, 0.0, z0), (w, 0, 0), (0, 0, d), fmat)
     cmat = ctx.mat("ceiling_tiles", (1.2, 1.2), contrast=max(ctx.contrast, 0.5), seed=ctx.seed_for("ceiling"))
     mb.quad((x0, h, z0 + d), (w, 0, 0), (0, 0, -d), cmat)
@@ -284,6 +289,8 @@ def _add_room_shell(ctx: _Ctx, r: Room) -> list[_Wall]:
     walls = _room_walls(r)
     for i, wl in enumerate(walls):
         a, b = wl.a, wl.a + wl.e * wl.length
+        if r.unique_surfaces:
+            wmat = ctx.mat(wall_kind, (wl.length, h), colour=r.wall_colour, seed=ctx.seed_for(f"wall-{i}"))
         mb.wall((a[0], a[2]), (b[0], b[2]), h, wmat, openings=r.openings.get(i, ()))
         for s0, s1, _, _ in r.openings.get(i, ()):
             _reserve(wl.free, s0 - 0.1, s1 + 0.1)

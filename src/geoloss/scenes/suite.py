@@ -135,10 +135,10 @@ SCENES: dict[str, SceneSpec] = {s.name: s for s in [
     _out("street", (500.0, 100.0), "street", 3015, 2923),
     SceneSpec("uwa_lab_plain", "uwa", "3.3×2.7×4.6", "room",
               dict(size=(3.3, 2.7, 4.6), style="lab", richness=0.0, floor="plain", windows=1, doors=1,
-                   lamps=(1, 2), wall_colour=(228, 228, 224)), "dslr", 2288, 1000, (10, 5)),
+                   lamps=(1, 2), wall_colour=(228, 228, 224), unique_surfaces=True), "dslr", 2288, 1000, (10, 5)),
     SceneSpec("uwa_lab_rich", "uwa", "3.3×2.7×4.6", "room",
               dict(size=(3.3, 2.7, 4.6), style="lab", richness=1.0, floor="carpet", windows=1, doors=1,
-                   lamps=(1, 2), wall_colour=(228, 228, 224)), "dslr", 2288, 1000, (10, 5)),
+                   lamps=(1, 2), wall_colour=(228, 228, 224), unique_surfaces=True), "dslr", 2288, 1000, (10, 5)),
     SceneSpec("westwing", "building", "48×9 (floor)", "building", {"hallway_length": 30.0},
               "dslr", 1500, 600, (3, 3), speed=0.6, survey_first=False),
 ]}
