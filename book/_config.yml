@@ -4,7 +4,7 @@ title: "geoloss: geometric losses for camera pose regression"
 author: the geoloss developers
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: ["params/*", "_build", "**.ipynb_checkpoints"]
+exclude_patterns: ["params/*", "_build", "**.ipynb_checkpoints", "**/.*"]  # .* : temporary files of an interrupted run
 execute:
   execute_notebooks: "off"
 html:
