@@ -361,12 +361,7 @@ class SfmOptions:
     sequences of a multi-sequence capture never meet). ``retrieval_k``: retrieval matching pairs
     each frame with its ``k`` nearest frames by global descriptor (cosine). ``max_features``:
     SIFT features per image. ``mapper``: ``incremental`` (COLMAP's, as in the thesis) or
-    ``global`` (GLOMAP's rotation averaging + global positioning, faster on many frames);
-    for it ``tracks_per_image`` (0 = all) keeps, longest first, only as many tracks as give each
-    image that many (a smaller problem for positioning and bundle adjustment) and
-    ``ba_iterations`` sets the rounds of bundle adjustment with outlier filtering (GLOMAP: 3);
-    ``retriangulate=False`` skips GLOMAP's final re-triangulation and refinement (on 1000 frames
-    of the rich room: 40 % of the wall time).
+    ``global`` (GLOMAP's rotation averaging + global positioning, faster on many frames).
     ``num_threads``: -1 = all cores. ``seed``: COLMAP's PRNG (BA stays nondeterministic).
     ``init_min_inliers`` / ``abs_pose_min_inliers``: inliers COLMAP needs for its initial pair
     and to register a further image (its defaults 100 / 30 suit megapixel photos; small frames
@@ -380,9 +375,6 @@ class SfmOptions:
     retrieval_k: int = 20
     loop_k: int = 5
     mapper: str = "incremental"
-    tracks_per_image: int = 0
-    ba_iterations: int = 3
-    retriangulate: bool = True
     min_inliers: int = MIN_INLIERS
     num_threads: int = -1
     seed: int = 0
@@ -625,10 +617,6 @@ def _map(db: Path, image_dir: Path, out: Path, opts: SfmOptions, progress: bool)
         mapper = options.mapper
         mapper.num_threads = opts.num_threads
         mapper.random_seed = opts.seed
-        mapper.ba_num_iterations = opts.ba_iterations
-        mapper.skip_retriangulation = not opts.retriangulate
-        if opts.tracks_per_image > 0:
-            mapper.track_required_tracks_per_view = opts.tracks_per_image
         mapper.global_positioning.use_gpu = False
         mapper.bundle_adjustment.ceres.use_gpu = False
         if fixed_camera:
