@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 PROFILE ?= book
 STAMP  := $(VENV)/.installed
 
-.PHONY: all install book test lint smoke clean distclean
+.PHONY: all install book test test-fast lint smoke clean distclean
 
 all: book
 
@@ -27,6 +27,11 @@ book: install
 test: install
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest
+
+## make test-fast: lint and the tests not marked slow (the inner loop, under a minute)
+test-fast: install
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/python -m pytest -m "not slow" -q
 
 lint: install
 	$(BIN)/ruff check src tests benchmarks

@@ -23,33 +23,20 @@ from geoloss import datasets as ds
 from geoloss import geometry
 from geoloss.errors import DataError
 
+from conftest import tiny_pose as pose
+from conftest import tiny_rgb, write_tiny_scene
+
 W, H = 32, 24  # test images are W×H
 N_FRAMES = 4  # per sequence
 
 
 def rgb_image(seed: int, w: int = W, h: int = H) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, 256, size=(h, w, 3), dtype=np.uint8)
-
-
-def pose(seq: int, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """A deterministic pose: p in metres, q camera-to-world (w, x, y, z)."""
-    k = 10 * seq + i
-    p = np.array([0.1 * k, 0.5 - 0.02 * k, -0.3 * i])
-    q = Rotation.from_rotvec([0.05 * k, 0.3 - 0.1 * i, 0.2]).as_quat(scalar_first=True)
-    return p, geometry.canonical_quat(q)
+    return tiny_rgb(seed, w, h)
 
 
 def write_scene(root: Path, depth_seq: int = 1) -> dict[tuple[int, int], tuple]:
     """A 7Scenes scene: sequences 1 (train) and 2 (test), 4 frames each; depth for one sequence."""
-    poses = {}
-    for seq in (1, 2):
-        for i in range(N_FRAMES):
-            p, q = pose(seq, i)
-            depth = np.full((H, W), 1.5 + 0.1 * i) if seq == depth_seq else None
-            ds.write_7scenes_frame(root, seq, i, rgb_image(10 * seq + i), p, q, depth_m=depth)
-            poses[seq, i] = (p, q)
-    ds.write_7scenes_splits(root, train=[1], test=[2])
-    return poses
+    return write_tiny_scene(root, N_FRAMES, (W, H), depth_seq=depth_seq)
 
 
 @pytest.fixture

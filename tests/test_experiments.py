@@ -6,6 +6,8 @@ import pytest
 
 from geoloss import experiments as ex
 
+from conftest import write_tiny_scene
+
 
 def test_t_interval_matches_hand_computation():
     mean, half = ex.t_interval([1.0, 2.0, 3.0])
@@ -49,18 +51,11 @@ def test_hyperparameter_grid_reuses_the_ids_of_the_rotation_factor():
 
 
 def tiny_scene(root, frames_per_sequence, seed):
-    """Two sequences (train, test) of random 64×48 frames in the 7Scenes layout."""
-    from geoloss import datasets
-
-    rng = np.random.default_rng(seed)
-    for seq in (1, 2):
-        for i in range(frames_per_sequence):
-            rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-            datasets.write_7scenes_frame(root, seq, i, rgb, rng.normal(size=3), np.array([1.0, 0, 0, 0]))
-    datasets.write_7scenes_splits(root, [1], [2])
+    write_tiny_scene(root, frames_per_sequence, (64, 48), seed=seed)
     return root
 
 
+@pytest.mark.slow
 def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
     root = tiny_scene(tmp_path / "scene", 4, seed=0)

@@ -2,14 +2,13 @@
 
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from geoloss import cli, geometry
+from geoloss import cli
 from geoloss import datasets as ds
 from geoloss import evaluate as ev
 from geoloss import features as ft
@@ -17,43 +16,29 @@ from geoloss import train as tr
 from geoloss.errors import GeolossError
 from geoloss.models import Taps, efficientnet
 
+from conftest import write_tiny_scene
+
 torch.set_num_threads(1)
 
 W, H, N_FRAMES = 64, 48, 4  # frames per sequence; sequence 1 trains, 2 tests
 SHORT, CROP = 48, 32  # frames resized to 64×48, 32×32 crops: the backbones accept them
 
 
-def write_scene(root: Path) -> None:
-    rng = np.random.default_rng(0)
-    for seq in (1, 2):
-        for i in range(N_FRAMES):
-            k = 10 * seq + i
-            p = np.array([0.1 * k, 0.5 - 0.02 * k, -0.3 * i])
-            axis_angle = np.array([0.05 * k, 0.3 - 0.1 * i, 0.2])
-            angle = np.linalg.norm(axis_angle)
-            q = np.r_[np.cos(angle / 2), np.sin(angle / 2) * axis_angle / angle]
-            rgb = rng.integers(0, 256, size=(H, W, 3), dtype=np.uint8)
-            ds.write_7scenes_frame(root, seq, i, rgb, p, geometry.canonical_quat(q))
-    ds.write_7scenes_splits(root, train=[1], test=[2])
-
-
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     root = tmp_path_factory.mktemp("data") / "chess"
-    write_scene(root)
+    write_tiny_scene(root, N_FRAMES, (W, H))
     return root
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("GEOLOSS_DATA", str(tmp_path / "data"))
-    return tmp_path / "cache"
+def cache(isolated_cache):
+    return isolated_cache
 
 
-@pytest.fixture(scope="module")
-def lite0():
-    return ft.build_model("efficientnet-lite0", seed=0)
+@pytest.fixture
+def lite0(lite0_regressor):
+    return lite0_regressor
 
 
 def test_lite0_input_is_its_own_preprocessing(scene, tmp_path):
@@ -208,6 +193,7 @@ def train_args(scene, out, *extra):
             "--seed", "2", "--out", str(out), "--quiet", *extra]
 
 
+@pytest.mark.slow
 def test_cli_train_resume_evaluate(scene, cache, tmp_path, geoloss, monkeypatch, capsys):
     assert geoloss(train_args(scene, tmp_path / "full", "--lr", "1e-3")) == 0
     assert "checkpoint.pt (loss 6, heads, efficientnet-lite0, 6 iterations" in capsys.readouterr().out

@@ -24,9 +24,9 @@ def posenet():
     return models.PoseNet()
 
 
-@pytest.fixture(scope="module")
-def lite0():
-    return efficientnet.EfficientNetLite0(pretrained=True).eval()
+@pytest.fixture
+def lite0(lite0_backbone):
+    return lite0_backbone
 
 
 def check_outputs(p_hat, q_hat, n):

@@ -81,6 +81,7 @@ def test_pinhole_projection_and_depth():
     assert np.abs(Xw[hit][:, 2] - 3.0).max() < 1e-4
 
 
+@pytest.mark.slow
 def test_render_is_deterministic_across_builds_and_workers():
     cam = camera_for("uwa_lab_rich", "smoke")
     plan = plan_sequences("uwa_lab_rich", "smoke", seed=3)
@@ -102,6 +103,7 @@ def test_plain_and_rich_share_layout():
     assert rich.n_triangles > plain.n_triangles
 
 
+@pytest.mark.slow
 def test_every_suite_scene_builds_and_renders():
     from geoloss.scenes import SCENES
 

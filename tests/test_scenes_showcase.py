@@ -120,6 +120,7 @@ def test_sift_finds_more_on_texture():
     assert np.all(kp_busy[:, 2] > 0)
 
 
+@pytest.mark.slow
 def test_sample_and_hard_frames():
     images, titles = showcase.sample_frames("smoke", ["heads"])
     assert len(images) == len(titles) == 1 and images[0].shape == (240, 320, 3)
@@ -145,6 +146,7 @@ class _FakeStats:
                 "mean_reprojection_error": 0.5, "registered_fraction": self.n_registered / self.n_images}
 
 
+@pytest.mark.colmap
 def test_sfm_check_is_cached_and_summarised(tmp_path, monkeypatch):
     from geoloss import photogrammetry
 

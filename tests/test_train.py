@@ -91,6 +91,7 @@ def test_training_reduces_the_loss_and_logs_every_term(setup_ns, tmp_path):
     assert state["step"] == cfg.iterations
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_is_bit_exact(setup_ns, tmp_path):
     killed_dir, clean_dir = tmp_path / "killed", tmp_path / "clean"
     script = SETUP + (

@@ -1453,7 +1453,9 @@ def capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str = "han
 
     ``n_sequences`` sequences ``seq-XX/`` of ``frames`` frames each, ``kind`` ``handheld`` (video
     walked through the room, every 5th frame of 50 fps), ``survey`` (turning on the spot along an
-    ellipse) or ``photos`` (individually taken, independent random poses). ``region``: one of the
+    ellipse), ``orbit`` (an arc round the room's middle looking at it, the sequences one after
+    the other: the capture with the most SfM margin) or ``photos`` (individually taken,
+    independent random poses). ``region``: one of the
     scene's regions (e.g. ``lobby``, ``hallway``, ``lab`` of ``westwing``); default the whole
     camera region. ``stride``: a hand-held video keeps every ``stride``-th frame of 50 fps (the
     thesis: 5); a larger stride covers more of the room with fewer frames (small profiles).
@@ -1463,7 +1465,7 @@ def capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str = "han
     from geoloss.cache import cached_dir
     from geoloss.scenes import suite
     from geoloss.scenes.render import RenderOptions, render_frames
-    from geoloss.scenes.trajectories import handheld, survey
+    from geoloss.scenes.trajectories import handheld, orbit, survey
 
     spec = suite.SCENES[scene] if scene in suite.SCENES else suite._spec(scene)
     config = {"scene": scene, "spec": asdict(spec), "n": n_sequences, "frames": frames, "kind": kind,
@@ -1485,6 +1487,10 @@ def capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str = "han
                 traj = survey(reg, frames, rng, turns=1.0)
             elif kind == "photos":
                 traj = _photos(reg, frames, rng, targets)
+            elif kind == "orbit":  # the sequences walk consecutive stretches of one 150° arc
+                arc = 150.0 / n_sequences
+                traj = orbit(reg, frames, arc_deg=arc * (frames - 1) / frames, start_deg=k * arc,
+                             stride=stride)
             else:
                 raise ValueError(f"unknown capture kind {kind!r}")
             d = _mkdir(folder / f"seq-{k + 1:02d}")

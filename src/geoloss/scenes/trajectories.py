@@ -11,6 +11,9 @@ moment the shutter opened (``shutter`` of a frame interval earlier).
 * :func:`survey` — the thesis' rule for photogrammetry capture: every wall is seen, including the
   one behind. The camera circles the room's middle while turning more than once all the way
   round, tilting up and down, so every direction is covered from several positions.
+* :func:`orbit` — the capture SfM likes best: a walk along an arc round the room's middle,
+  always looking at it, so consecutive frames share most of the view and see it at several
+  depths (strong parallax, no close-up of a single plane).
 * :func:`turtlebot_line`, :func:`turtlebot_spin`, :func:`turtlebot_compound` — a robot's camera
   at a fixed height, level, turning about the vertical only (yaw), as in Experiments 3.1-3.2.
 """
@@ -29,6 +32,7 @@ __all__ = [
     "Trajectory",
     "handheld",
     "look_at",
+    "orbit",
     "survey",
     "turtlebot_compound",
     "turtlebot_line",
@@ -178,6 +182,30 @@ def survey(region, n_frames: int, rng: np.random.Generator, turns: float = 2.0,
     p, q = pose_at(s)
     po, qo = pose_at(s_open)
     return Trajectory(p, q, s * duration, "survey", po, qo)
+
+
+def orbit(region, n_frames: int, arc_deg: float = 150.0, start_deg: float = 0.0,
+          radius: float = 0.6, height: float = 1.5, target_height: float = 1.0,
+          fps: float = 50.0, stride: int = 5, shutter: float = 0.5) -> Trajectory:
+    """An arc of ``arc_deg`` degrees round the middle of ``region`` (an ellipse at ``radius`` of
+    its half extents, from ``start_deg``), the camera at ``height`` m (a 5 cm bob) looking at the
+    middle at ``target_height`` m; frames ``stride / fps`` s apart. Every frame sees the far half
+    of the room over the middle, from 2 to 4 m away in a lab-sized room."""
+    lo, hi = (np.asarray(a, float) for a in region)
+    c, half = (lo + hi) / 2, (hi - lo) / 2
+    n = int(n_frames)
+    step = np.radians(arc_deg) / max(n - 1, 1)
+
+    def pose_at(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = np.stack([c[0] + radius * half[0] * np.cos(angle), height + 0.05 * np.sin(3 * angle),
+                      c[2] + radius * half[2] * np.sin(angle)], -1)
+        return p, look_at(p, np.broadcast_to([c[0], target_height, c[2]], p.shape))
+
+    angle = np.radians(start_deg) + step * np.arange(n)
+    p, q = pose_at(angle)
+    # the shutter opens shutter/fps s before each kept frame, which are stride/fps s apart
+    po, qo = pose_at(angle - step * shutter / stride)
+    return Trajectory(p, q, np.arange(n) * stride / fps, "orbit", po, qo)
 
 
 def turtlebot_line(start, end, n_frames: int, height: float = 0.45, fps: float = 30.0,
