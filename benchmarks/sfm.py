@@ -9,7 +9,7 @@ Renders ``--sequences`` hand-held video sequences of a suite scene (cached), the
 the first ``n / sequences`` frames of each for every ``n`` of ``--frames`` with each matcher and
 mapper (exhaustive matching only up to ``--exhaustive-max`` frames: its N²/2 pairs take hours
 beyond that)
-(:func:`geoloss.photogrammetry.timing_study`; runs are cached, and a cached run reports the wall
+(:func:`geoloss.experiments.sfm.timing_study`; runs are cached, and a cached run reports the wall
 times it was built with). Prints one row per run: wall time per stage, the share of registered
 frames, verified pairs, and the median error of the SfM labels against ground truth after a
 Sim(3) alignment (unregistered frames count as infinite), plus the load average, so that a
@@ -28,6 +28,7 @@ import time
 
 def main() -> None:
     from geoloss import photogrammetry as pg
+    from geoloss.experiments.sfm import timing_study
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="uwa_lab_rich")
@@ -48,7 +49,7 @@ def main() -> None:
     options = pg.SfmOptions(max_features=args.max_features, overlap=args.overlap,
                             retrieval_k=args.retrieval_k)
     t0 = time.perf_counter()
-    table = pg.timing_study(args.scene, args.frames, args.matchers, args.sequences, args.scale,
+    table = timing_study(args.scene, args.frames, args.matchers, args.sequences, args.scale,
                             args.stride, options, mappers=args.mappers,
                             exhaustive_max=args.exhaustive_max, progress=True)
     print(f"\n{args.scene}, {args.sequences} sequences, scale {args.scale:.4g}, stride {args.stride}, "

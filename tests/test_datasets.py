@@ -457,7 +457,7 @@ SHORT, CROP = 16, 12  # 32×24 → 21×16, crops of 12
 def test_pose_dataset_centre_crop_and_mean(scene, tmp_path):
     root, poses = scene
     table = ds.read_7scenes(root)
-    test = ds.PoseDataset(table, train=False, short_side=SHORT, crop=CROP,
+    test = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP,
                           cache_dir=tmp_path / "c")
     assert len(test) == N_FRAMES and (test.width, test.height) == (21, 16)
     img, p, q = test[1]
@@ -473,7 +473,7 @@ def test_pose_dataset_centre_crop_and_mean(scene, tmp_path):
     y0, x0 = (16 - CROP) // 2, (21 - CROP) // 2
     ref = (resized(table["image"].iloc[N_FRAMES + 1]) - mean)[y0:y0 + CROP, x0:x0 + CROP]
     np.testing.assert_allclose(img.numpy(), ref.transpose(2, 0, 1), atol=1e-3)
-    raw = ds.PoseDataset(table, train=False, short_side=SHORT, crop=CROP, mean=None,
+    raw = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, mean=None,
                          cache_dir=tmp_path / "c")
     assert float(raw[0][0].min()) >= 0 and float(raw[0][0].max()) <= 255
 
@@ -482,7 +482,7 @@ def test_pose_dataset_cache_is_shared_and_skips_decoding(scene, tmp_path, monkey
     root, _ = scene
     table = ds.read_7scenes(root)
     cache = tmp_path / "c"
-    first = ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+    first = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
     frames = sorted(cache.glob("frames-*.npy"))
     assert frames == [first.cache_path]
     assert np.load(first.cache_path, mmap_mode="r").shape == (8, 16, 21, 3)
@@ -491,8 +491,8 @@ def test_pose_dataset_cache_is_shared_and_skips_decoding(scene, tmp_path, monkey
         raise AssertionError("PIL.Image.open called although the cache exists")
 
     monkeypatch.setattr(PIL.Image, "open", no_decoding)
-    second = ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
-    test = ds.PoseDataset(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
+    second = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+    test = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
     assert second.cache_path == first.cache_path == test.cache_path
     for i in range(len(first)):
         for a, b in zip(first[i], second[i], strict=True):
@@ -503,12 +503,12 @@ def test_pose_dataset_cache_is_shared_and_skips_decoding(scene, tmp_path, monkey
 def test_pose_dataset_cache_key_follows_files(scene, tmp_path):
     root, _ = scene
     table = ds.read_7scenes(root)
-    a = ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=tmp_path / "c")
-    b = ds.PoseDataset(table, train=True, short_side=SHORT + 2, crop=CROP,
+    a = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=tmp_path / "c")
+    b = ds.PoseDataset.from_table(table, train=True, short_side=SHORT + 2, crop=CROP,
                        cache_dir=tmp_path / "c")
     img = Path(table["image"].iloc[0])
     os.utime(img, ns=(img.stat().st_atime_ns, img.stat().st_mtime_ns + 10**9))
-    c = ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=tmp_path / "c")
+    c = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=tmp_path / "c")
     assert len({a.cache_path, b.cache_path, c.cache_path}) == 3
 
 
@@ -517,7 +517,7 @@ def test_pose_dataset_random_crops_are_deterministic(scene, tmp_path):
     table = ds.read_7scenes(root)
 
     def make(seed):
-        return ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, mean=None,
+        return ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, mean=None,
                               cache_dir=tmp_path / "c", seed=seed)
 
     a, b, c = make(0), make(0), make(1)
@@ -545,7 +545,7 @@ def test_pose_dataset_corrupt_image_leaves_no_cache(scene, tmp_path):
     bad.write_bytes(b"garbage")
     cache = tmp_path / "c"
     with pytest.raises(DataError, match="corrupt") as err:
-        ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+        ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
     assert str(bad) in str(err.value)
     assert list(cache.iterdir()) == []
 
@@ -564,7 +564,7 @@ def test_pose_dataset_interrupted_build_leaves_nothing(scene, tmp_path, monkeypa
     monkeypatch.setattr(PIL.Image, "open", interrupt_on_third)
     cache = tmp_path / "c"
     with pytest.raises(KeyboardInterrupt):
-        ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+        ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
     assert list(cache.iterdir()) == []
 
 
@@ -572,14 +572,14 @@ def test_pose_dataset_with_dataloader(scene, tmp_path):
     torch = pytest.importorskip("torch")
     root, _ = scene
     table = ds.read_7scenes(root)
-    data = ds.PoseDataset(table, train=True, short_side=SHORT, crop=CROP,
+    data = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP,
                           mean=np.array([127.0, 127.0, 127.0]), cache_dir=tmp_path / "c",
                           scale=1 / 128)
     img, p, q = next(iter(torch.utils.data.DataLoader(data, batch_size=4, shuffle=False)))
     assert tuple(img.shape) == (4, 3, CROP, CROP) and tuple(q.shape) == (4, 4)
     assert float(img.abs().max()) <= 1.0
     with pytest.raises(ValueError, match="crop"):
-        ds.PoseDataset(table, train=True, short_side=SHORT, crop=17, cache_dir=tmp_path / "c")
+        ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=17, cache_dir=tmp_path / "c")
 
 
 # --- fetch (local HTTP server on 127.0.0.1 only) ----------------------------------------------------

@@ -1,20 +1,23 @@
 """Statistics over seeds and the cached training runs behind chapters 2.1 and 2.2."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from geoloss import experiments as ex
+from geoloss.experiments import regression as ex
+from geoloss.experiments import stats
 
 from conftest import write_tiny_scene
 
 
 def test_t_interval_matches_hand_computation():
-    mean, half = ex.t_interval([1.0, 2.0, 3.0])
+    mean, half = stats.t_interval([1.0, 2.0, 3.0])
     # s = 1, n = 3, t_{0.975, 2} = 4.3027
     assert mean == pytest.approx(2.0)
     assert half == pytest.approx(4.302653 / np.sqrt(3), rel=1e-5)
-    assert np.isnan(ex.t_interval([5.0])[1])
+    assert np.isnan(stats.t_interval([5.0])[1])
 
 
 def results_frame():
@@ -26,18 +29,18 @@ def results_frame():
 
 
 def test_paired_comparison_and_verdict():
-    comparison = ex.paired_comparison(results_frame(), "6", "0")
+    comparison = stats.paired_comparison(results_frame(), "6", "0")
     pos = comparison.set_index("metric").loc["median_position_m"]
     assert pos.mean_difference == pytest.approx(-0.0933333, rel=1e-5)
     assert pos.a_wins == 3 and pos.n_seeds == 3
     assert pos.p_value < 0.05
-    text = ex.verdict(comparison)
+    text = stats.verdict(comparison)
     assert "ID 6 is better" in text  # position: every seed improved
     assert "no significant difference" in text  # rotation: identical
 
 
 def test_aggregate_groups_and_counts_seeds():
-    agg = ex.aggregate(results_frame(), "loss_id").set_index("loss_id")
+    agg = stats.aggregate(results_frame(), "loss_id").set_index("loss_id")
     assert agg.loc["6", "n_seeds"] == 3
     assert agg.loc["0", "median_position_m_mean"] == pytest.approx(0.3966667, rel=1e-5)
 
@@ -65,9 +68,9 @@ def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     assert (results.n_frames == 4).all()
     errors = ex.run_errors(results)
     assert len(errors[0]) == 4 and {"position_error_m", "rotation_error_deg"} <= set(errors[0])
-    logs = [len((ex.Path(f) / "log.jsonl").read_text().splitlines()) for f in results.folder]
+    logs = [len((Path(f) / "log.jsonl").read_text().splitlines()) for f in results.folder]
     assert logs == [3, round(3 * 1.5)]  # ID 6* trains 1.5× as long
-    assert not (ex.Path(results.folder[0]) / "checkpoint.pt").exists()
+    assert not (Path(results.folder[0]) / "checkpoint.pt").exists()
     again = ex.run_study(root, [ex.RunSpec("6", 0)], settings, progress=False)
     assert again.folder[0] == results.folder[0]  # cached: not retrained
 
@@ -78,7 +81,7 @@ def test_a_finetune_run_trains_end_to_end(tmp_path, monkeypatch):
     settings = ex.HeadsSettings(regime="finetune", iterations=2, batch_size=3, short_side=40, crop=32)
     results = ex.run_study(root, [ex.RunSpec("0", 0)], settings, progress=False)
     assert results.n_frames[0] == 3 and np.isfinite(results.median_position_m[0])
-    assert len((ex.Path(results.folder[0]) / "log.jsonl").read_text().splitlines()) == 2
+    assert len((Path(results.folder[0]) / "log.jsonl").read_text().splitlines()) == 2
     with pytest.raises(ValueError, match="regime"):
         ex.run_heads(root, ex.RunSpec("0", 0), ex.HeadsSettings(regime="nope"))
 

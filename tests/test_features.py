@@ -43,7 +43,7 @@ def lite0(lite0_regressor):
 
 def test_lite0_input_is_its_own_preprocessing(scene, tmp_path):
     table = ds.read_dataset(scene)
-    raw = ds.PoseDataset(table, False, SHORT, CROP, mean=None, cache_dir=tmp_path)
+    raw = ds.PoseDataset.from_table(table, False, SHORT, CROP, mean=None, cache_dir=tmp_path)
     lite = ft.pose_dataset(table, "efficientnet-lite0", False, SHORT, CROP, cache_dir=tmp_path)
     x_raw, x = raw[1][0], lite[1][0]
     assert float(x_raw.max()) > 200  # raw 0..255 RGB
@@ -180,10 +180,7 @@ def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_p
 
 
 @pytest.fixture
-def geoloss(monkeypatch):
-    if "geoloss.training_cli" not in cli.SUBCOMMAND_MODULES:
-        monkeypatch.setattr(cli, "SUBCOMMAND_MODULES",
-                            (*cli.SUBCOMMAND_MODULES, "geoloss.training_cli"))
+def geoloss():
     return cli.main
 
 

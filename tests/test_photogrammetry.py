@@ -28,6 +28,9 @@ from PIL import Image
 from geoloss import datasets, geometry
 from geoloss import photogrammetry as pg
 from geoloss.errors import DataError, GeolossError
+from geoloss.experiments.sfm import sfm_results_table
+from geoloss.photogrammetry import cli as pg_cli
+from geoloss.scenes.capture import capture_camera, read_ground_truth, render_capture
 
 N_FRAMES = 40  # frames of the shared SfM capture (two sequences of 20), 480×270
 FRAME_SIZE = (480, 270)
@@ -49,18 +52,17 @@ def _noise_images(folder, n, size=(96, 64), seed=0, blank=False):
 def rendered(tmp_path_factory):
     """An orbit of 40 frames round the rich lab's middle at 480×270, two sequences of 20, with
     ground truth (and the same frames as one MP4, ``video``)."""
-    from geoloss.scenes.cameras import Camera
     from geoloss.scenes.writers import write_video
 
     tmp = tmp_path_factory.mktemp("pg")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("GEOLOSS_CACHE", str(tmp / "cache"))
-        root = pg.capture("uwa_lab_rich", n_sequences=2, frames=N_FRAMES // 2, kind="orbit",
-                          camera_scale=1 / 4, workers=1)
-    camera = Camera(**json.loads((root / "camera.json").read_text())["camera"])
+        root = render_capture("uwa_lab_rich", n_sequences=2, frames=N_FRAMES // 2, kind="orbit",
+                              camera_scale=1 / 4, workers=1)
+    camera = capture_camera(root)
     frames = sorted(root.glob("seq-*/*.png"))
     video = write_video(tmp / "video.mp4", (np.asarray(Image.open(f)) for f in frames), fps=10.0)
-    return {"root": root, "camera": camera, "gt": pg.read_ground_truth(root), "video": video,
+    return {"root": root, "camera": camera, "gt": read_ground_truth(root), "video": video,
             "tmp": tmp}
 
 
@@ -222,7 +224,7 @@ def test_sfm_statistics_match_the_database_and_model(sfm):
     assert pg.SfmStats.read(work) == st
     assert "Feature extraction" in (work / "colmap.log").read_text() or \
         (work / "colmap.log").stat().st_size > 200
-    table = pg.sfm_results_table({"3": ("rich", st), "2": ("plain", None)})
+    table = sfm_results_table({"3": ("rich", st), "2": ("plain", None)})
     assert table.loc[0, "reg. img. (thesis)"] == 3228 and math.isnan(table.loc[1, "points"])
 
 
@@ -256,7 +258,7 @@ def test_sim3_recovers_a_known_transform():
     q = geometry.canonical_quat(rng.normal(0, 1, (30, 4)))
     p2, q2 = sim.apply_poses(p, q)
     for use_rotations in (True, False):
-        est = pg.sim3_from_poses(p, q, p2, q2, use_rotations=use_rotations)
+        est = geometry.sim3_from_poses(p, q, p2, q2, use_rotations=use_rotations)
         assert est.s == pytest.approx(sim.s, rel=1e-9)
         assert np.allclose(est.R, sim.R, atol=1e-8) and np.allclose(est.t, sim.t, atol=1e-8)
 
@@ -273,11 +275,11 @@ def test_consensus_alignment_ignores_a_flipped_block():
     flip = geometry.Sim3(1.0, Rotation.from_euler("x", 175, degrees=True).as_matrix(), np.array([0.4, 0, 0]))
     p_src, q_src = p.copy(), q.copy()
     p_src[:12], q_src[:12] = flip.apply_poses(p[:12], q[:12])
-    est, mask = pg.consensus_sim3(p_src, q_src, p_dst, q_dst)
+    est, mask = geometry.consensus_sim3(p_src, q_src, p_dst, q_dst)
     assert mask[12:].all() and not mask[:12].any()
     assert est.s == pytest.approx(sim.s, rel=1e-9)
     assert np.allclose(est.R, sim.R, atol=1e-8) and np.allclose(est.t, sim.t, atol=1e-8)
-    least_squares = pg.sim3_from_poses(p_src, q_src, p_dst, q_dst)
+    least_squares = geometry.sim3_from_poses(p_src, q_src, p_dst, q_dst)
     assert not np.allclose(least_squares.R, sim.R, atol=1e-2)  # what the consensus is for
 
 
@@ -308,7 +310,7 @@ def test_gravity_and_metric_scale_on_a_real_model(sfm):
     gravity, info = pg.gravity_alignment(rec)
     rest = truth.R @ gravity.R.T  # what is left after gravity alignment: a turn about y
     assert np.degrees(np.arccos(np.clip((rest @ [0.0, 1.0, 0.0])[1], -1, 1))) < 3.0
-    names, p, _ = pg._camera_centres(rec)
+    names, p, _ = pg.camera_poses(rec)
     gt = sfm["gt"].loc[names]
     height = float(np.median(gt["py"]))
     assert info["camera_height"] * truth.s == pytest.approx(height, rel=0.2)
@@ -335,9 +337,7 @@ def test_gravity_alignment_finds_the_floor():
     pts = np.r_[floor, wall, table]
     cams = np.c_[rng.uniform(-1, 1, 20), rng.uniform(1.4, 1.6, 20), rng.uniform(-1, 1, 20)]
     yaw = rng.uniform(-np.pi, np.pi, 20)
-    from geoloss.scenes.trajectories import yaw_pitch_quat
-
-    q = yaw_pitch_quat(yaw, np.radians(rng.uniform(-15, 15, 20)))
+    q = geometry.yaw_pitch_quat(yaw, np.radians(rng.uniform(-15, 15, 20)))
     # an arbitrary SfM frame: rotated, scaled, shifted
     tilt = geometry.Sim3(0.37, Rotation.from_euler("xyz", [30, -50, 80], degrees=True).as_matrix(),
                          np.array([1.0, -2.0, 3.0]))
@@ -360,7 +360,7 @@ def test_export_round_trip_through_read_dataset(sfm, tmp_path):
     assert set(table["split"]) == {"train", "test"}
     assert set(table.loc[table["split"] == "test", "sequence"]) == {"seq-02"}
     assert len(table) == rec.num_reg_images()
-    names, p, q = pg._camera_centres(rec)
+    names, p, q = pg.camera_poses(rec)
     p2, q2 = sim.apply_poses(p, q)
     meta = json.loads((out / "export.json").read_text())
     assert meta["sequences"] == {"seq-01": "seq-01", "seq-02": "seq-02"}
@@ -415,13 +415,13 @@ def test_localizer_on_a_model_image_and_a_failure(sfm):
 def test_cli_parser():
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers()
-    pg.add_subcommand(sub)
+    pg_cli.add_subcommand(sub)
     args = parser.parse_args(["sfm", "a.mp4", "folder", "--out", "o", "--matcher", "retrieval",
                               "--camera", "PINHOLE:500,500,320,240"])
     assert args.inputs == ["a.mp4", "folder"] and args.matcher == "retrieval"
-    assert pg._parse_camera(args.camera) == ("PINHOLE", (500.0, 500.0, 320.0, 240.0))
+    assert pg_cli._parse_camera(args.camera) == ("PINHOLE", (500.0, 500.0, 320.0, 240.0))
     with pytest.raises(GeolossError, match="--camera"):
-        pg._parse_camera("PINHOLE:a,b")
+        pg_cli._parse_camera("PINHOLE:a,b")
 
 
 @pytest.mark.colmap

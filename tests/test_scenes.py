@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("open3d")
 
 from geoloss import datasets  # noqa: E402
-from geoloss.geometry import quat_to_matrix, world_to_camera, yaw  # noqa: E402
+from geoloss.geometry import look_at, quat_to_matrix, world_to_camera, yaw  # noqa: E402
 from geoloss.scenes import (  # noqa: E402
     KINECT_7SCENES,
     MeshBuilder,
@@ -16,7 +16,6 @@ from geoloss.scenes import (  # noqa: E402
     RenderOptions,
     build_scene,
     camera_for,
-    look_at,
     plan_sequences,
     render_frames,
     render_scene,

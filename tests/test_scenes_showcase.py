@@ -15,16 +15,17 @@ pytest.importorskip("open3d")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from geoloss import viz  # noqa: E402
+from geoloss.experiments import scenes as showcase  # noqa: E402
+from geoloss.geometry import look_at, yaw_pitch_quat  # noqa: E402
+from geoloss.photogrammetry import sift_keypoints  # noqa: E402
 from geoloss.scenes import (  # noqa: E402
     KINECT_7SCENES,
     Renderer,
     RenderOptions,
     build_scene,
     camera_for,
-    look_at,
+    floor_plan,
     plan_sequences,
-    showcase,
-    yaw_pitch_quat,
 )
 
 SMALL = KINECT_7SCENES.scaled(0.25)  # 160×120
@@ -92,13 +93,13 @@ def test_renderer_pickles_small_and_renders_the_same(lab):
 
 
 def test_floor_plan_outlines_the_room(lab):
-    segs = showcase.floor_plan(lab, 1.0)
+    segs = floor_plan(lab, 1.0)
     assert segs.ndim == 3 and segs.shape[1:] == (2, 2) and len(segs) > 4
     pts = segs.reshape(-1, 2)
     # the walls of the 3.3 × 4.6 m lab (their inner faces; windows cut at 1 m still leave walls)
     assert pts[:, 0].min() == pytest.approx(0.0, abs=0.05) and pts[:, 0].max() == pytest.approx(3.3, abs=0.05)
     assert pts[:, 1].min() == pytest.approx(0.0, abs=0.05) and pts[:, 1].max() == pytest.approx(4.6, abs=0.05)
-    assert len(showcase.floor_plan(lab, 10.0)) == 0  # above the ceiling
+    assert len(floor_plan(lab, 10.0)) == 0  # above the ceiling
 
 
 def test_camera_path_table_is_the_plan(lab):
@@ -114,7 +115,7 @@ def test_sift_finds_more_on_texture():
     rng = np.random.default_rng(0)
     flat = np.full((120, 160, 3), 128, np.uint8)
     busy = np.repeat(np.kron(rng.integers(0, 255, (15, 20)), np.ones((8, 8))).astype(np.uint8)[..., None], 3, -1)
-    kp_flat, kp_busy = showcase.sift_keypoints(flat), showcase.sift_keypoints(busy)
+    kp_flat, kp_busy = sift_keypoints(flat), sift_keypoints(busy)
     assert kp_busy.shape[1] == 4 and len(kp_busy) > 20 and len(kp_flat) < 3
     assert np.all((kp_busy[:, 0] >= 0) & (kp_busy[:, 0] <= 160) & (kp_busy[:, 1] >= 0) & (kp_busy[:, 1] <= 120))
     assert np.all(kp_busy[:, 2] > 0)
@@ -153,9 +154,9 @@ def test_sfm_check_is_cached_and_summarised(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
     calls = []
 
-    def fake_run_sfm(image_dir, work_dir, camera=None, matcher="exhaustive", **kw):
-        n = len(list(image_dir.glob("*.png")))
-        calls.append((image_dir, camera, matcher))
+    def fake_run_sfm(image_dir, work_dir, options=None, on_failure="raise", **kw):
+        n = len(list(image_dir.glob("seq-*/*.png")))
+        calls.append((image_dir, options.camera, options.matcher))
         work_dir.mkdir(parents=True, exist_ok=True)
         return _FakeStats(n, n if "rich" in str(image_dir) else n // 2)
 

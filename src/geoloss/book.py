@@ -31,8 +31,8 @@ import yaml
 
 from geoloss.errors import GeolossError
 from geoloss.paths import project_root
+from geoloss.profiles import PROFILES
 
-PROFILES = ("smoke", "book", "paper")
 _META_KEY = "geoloss"
 
 

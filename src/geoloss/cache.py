@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from geoloss.errors import DataError
 from geoloss.paths import cache_root
 
 #: bump to invalidate every cache entry (a change of the cache format itself)
@@ -41,6 +42,23 @@ def file_fingerprint(path: str | Path) -> str:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 h.update(chunk)
     return h.hexdigest()
+
+
+def stat_fingerprint(paths: Iterable[str | Path], names: Iterable[str] | None = None) -> list[list[Any]]:
+    """``[name, size, mtime_ns]`` of each file: a cheap fingerprint of many input images (a
+    changed, replaced or touched file changes it; reading every byte would cost more than the
+    step). ``names`` (default: the paths as given) label the rows, e.g. paths relative to an
+    image root. A missing file is a :class:`~geoloss.errors.DataError` naming it."""
+    paths = list(paths)
+    labels = [str(p) for p in paths] if names is None else list(names)
+    rows = []
+    for path, label in zip(paths, labels, strict=True):
+        try:
+            st = os.stat(path)
+        except OSError:
+            raise DataError("image does not exist", path=path) from None
+        rows.append([label, st.st_size, int(st.st_mtime_ns)])
+    return rows
 
 
 def step_key(step: str, config: dict[str, Any], inputs: Iterable[str | Path] = ()) -> str:

@@ -13,12 +13,12 @@ import sys
 
 from geoloss.errors import GeolossError
 
-#: modules that define ``add_subcommand``, in the order of ``--help``; one not built yet is skipped
+#: modules that define ``add_subcommand``, in the order of ``--help``
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "geoloss.datasets",
+    "geoloss.datasets.cli",
     "geoloss.scenes.cli",
     "geoloss.training_cli",
-    "geoloss.photogrammetry",
+    "geoloss.photogrammetry.cli",
     "geoloss.book",
 )
 
@@ -31,13 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name and module_name.startswith(err.name):
-                continue  # that part of the library is not built yet
-            raise
-        module.add_subcommand(sub)
+        importlib.import_module(module_name).add_subcommand(sub)
     return parser
 
 

@@ -24,3 +24,17 @@ class DataError(GeolossError, ValueError):
         else:
             where = f"{path}:{line}: " if line is not None else f"{path}: "
         super().__init__(f"{where}{message}")
+
+
+class SfmError(GeolossError):
+    """A failed photogrammetry stage; the message names the input and the stage.
+
+    >>> str(SfmError("no model", path="room/images", stage="sfm/mapping"))
+    'room/images: [sfm/mapping] no model'
+    """
+
+    def __init__(self, message: str, path: str | Path | None = None, stage: str = "sfm"):
+        self.path = None if path is None else Path(path)
+        self.stage = stage
+        where = f"{path}: " if path is not None else ""
+        super().__init__(f"{where}[{stage}] {message}")

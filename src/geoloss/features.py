@@ -40,16 +40,16 @@ import torch
 from torch import Tensor, nn
 
 from geoloss.cache import atomic_write_bytes, cached_dir
+from geoloss.datasets import PoseDataset
 from geoloss.errors import DataError, GeolossError
 from geoloss.models import PoseRegressor, Taps
 from geoloss.models.heads import normalize_quat
 from geoloss.paths import cache_root
+from geoloss.train import CHECKPOINT, FeatureSet, ImageSet, TrainConfig, load_checkpoint, train
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from geoloss.datasets import PoseDataset
-    from geoloss.train import FeatureSet, TrainConfig
 
 __all__ = [
     "BACKBONES",
@@ -60,6 +60,7 @@ __all__ = [
     "extract_features",
     "load_run",
     "pose_dataset",
+    "train_finetune",
     "preprocessing",
     "read_run_info",
     "train_heads",
@@ -97,11 +98,9 @@ def pose_dataset(table: pd.DataFrame, backbone: str, train: bool, short_side: in
                  crop: int = 224, *, split: str | None = None, seed: int = 0,
                  cache_dir: str | Path | None = None, progress: bool = False) -> PoseDataset:
     """A :class:`~geoloss.datasets.PoseDataset` normalised as ``backbone`` expects."""
-    from geoloss.datasets import PoseDataset
-
     pre = preprocessing(backbone)
     mean = pre["mean"] if isinstance(pre["mean"], str) else np.asarray(pre["mean"], np.float32)
-    return PoseDataset(table, train, short_side, crop, mean=mean, cache_dir=cache_dir, seed=seed,
+    return PoseDataset.from_table(table, train, short_side, crop, mean=mean, cache_dir=cache_dir, seed=seed,
                        split=split, scale=pre["scale"], progress=progress)
 
 
@@ -158,8 +157,6 @@ class Features(NamedTuple):
 
     def feature_set(self) -> FeatureSet:
         """The :class:`~geoloss.train.FeatureSet` of these taps (x = the three tap tensors)."""
-        from geoloss.train import FeatureSet
-
         return FeatureSet(tuple(self.taps), self.p_N3, self.q_N4)
 
 
@@ -323,8 +320,6 @@ def load_run(checkpoint: str | Path) -> tuple[PoseRegressor, dict[str, Any]]:
     against the recorded weights fingerprint, and the checkpoint's heads are loaded. Finetune
     regime: the whole state dict is loaded.
     """
-    from geoloss.train import CHECKPOINT, load_checkpoint
-
     checkpoint = Path(checkpoint)
     if checkpoint.is_dir():
         checkpoint = checkpoint / CHECKPOINT
@@ -375,8 +370,6 @@ def train_heads(
     Training-split features come from :func:`extract_features` (``n_crops`` crops per frame);
     ``out_dir`` gets the trainer's outputs and ``run.json``.
     """
-    from geoloss.train import TrainConfig, train
-
     config = config if config is not None else TrainConfig()
     if loss_id is not None:
         config = dataclasses.replace(config, loss_id=loss_id)
@@ -396,3 +389,36 @@ def train_heads(
                                 device=config.resolved_device())
     return train(HeadModel(model), features.feature_set(), config, out_dir, resume=resume,
                  progress=progress, loss=loss)
+
+
+def train_finetune(
+    backbone: str,
+    table: pd.DataFrame,
+    loss_id: int | str | None,
+    config: TrainConfig | None,
+    out_dir: str | Path,
+    *,
+    short_side: int = 256,
+    crop: int = 224,
+    resume: bool = False,
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+) -> Path:
+    """Train the whole network (backbone and heads) on images with random crops; the checkpoint.
+
+    Images: :func:`geoloss.features.pose_dataset` (the backbone's normalisation, a random
+    ``crop`` of the frame resized to ``short_side``, drawn per epoch from ``config.seed``).
+    The model is :func:`geoloss.features.build_model` with ``config.seed``, not frozen.
+    """
+    config = config if config is not None else TrainConfig()
+    if loss_id is not None:
+        config = dataclasses.replace(config, loss_id=loss_id)
+    model = build_model(backbone, freeze_backbone=False, seed=config.seed)
+    dataset = pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
+                              cache_dir=cache_dir, progress=progress)
+    info = {"regime": "finetune", "backbone": backbone, "head": model.head_name,
+            "model_seed": int(config.seed), "dataset": table.attrs.get("root"),
+            "short_side": int(short_side), "crop": int(crop), "n_crops": None}
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    write_run_info(out_dir, info, resume=resume)
+    return train(model, ImageSet(dataset), config, out_dir, resume=resume, progress=progress)

@@ -18,7 +18,9 @@ Everything accepts a single pose (``p`` of shape (3,), ``q`` of shape (4,)) or a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -27,9 +29,12 @@ __all__ = [
     "FLIP_YZ",
     "Sim3",
     "canonical_quat",
+    "consensus_sim3",
+    "from_rigid3d",
     "from_cambridge",
     "from_colmap",
     "from_opengl",
+    "look_at",
     "from_7scenes",
     "matrix_to_pose",
     "matrix_to_quat",
@@ -38,7 +43,10 @@ __all__ = [
     "pose_to_matrix",
     "position_error",
     "quat_to_matrix",
+    "rigid3d_to_colmap",
+    "rotation_between",
     "rotation_error_deg",
+    "sim3_from_poses",
     "to_cambridge",
     "to_colmap",
     "to_opengl",
@@ -47,6 +55,8 @@ __all__ = [
     "view_direction",
     "world_to_camera",
     "yaw",
+    "yaw_matrix",
+    "yaw_pitch_quat",
 ]
 
 #: Right-multiplying a camera-to-world rotation by this flips OpenCV <-> OpenGL camera axes.
@@ -174,6 +184,19 @@ def to_colmap(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return canonical_quat(qvec), tvec
 
 
+def rigid3d_to_colmap(cam_from_world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """COLMAP's ``(qvec, tvec)`` (world-to-camera, ``qvec = (w, x, y, z)``) of a pycolmap
+    ``Rigid3d`` (whose ``rotation.quat`` is ``(x, y, z, w)``)."""
+    xyzw = np.asarray(cam_from_world.rotation.quat, dtype=float)
+    return np.r_[xyzw[3], xyzw[:3]], np.asarray(cam_from_world.translation, dtype=float).reshape(3)
+
+
+def from_rigid3d(cam_from_world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(p, q)`` of a pycolmap ``Rigid3d`` camera-from-world transform (an image's
+    ``cam_from_world()``, an absolute-pose estimate)."""
+    return from_colmap(*rigid3d_to_colmap(cam_from_world))
+
+
 def opengl_to_opencv(R_gl: np.ndarray) -> np.ndarray:
     """Camera-to-world rotation of an OpenGL camera (x right, y up, looks along -z) → OpenCV."""
     return np.asarray(R_gl, dtype=float) @ FLIP_YZ
@@ -194,6 +217,50 @@ def to_opengl(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 # --- errors and directions --------------------------------------------------------------------
+
+
+def look_at(p: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera-to-world quaternion of a level (no roll) camera at ``p`` looking at ``target``.
+
+    Columns of ``R``: right ``x = (-y_world) x z``, down ``y = z x x``, forward ``z``.
+    """
+    single = np.ndim(p) == 1 and np.ndim(target) == 1
+    p, target = np.atleast_2d(p).astype(float), np.atleast_2d(target).astype(float)
+    f = target - p
+    f /= np.linalg.norm(f, axis=-1, keepdims=True)
+    down = np.array([0.0, -1.0, 0.0])
+    r = np.cross(down, f)
+    r /= np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-9)
+    d = np.cross(f, r)
+    q = matrix_to_quat(np.stack([r, d, f], axis=-1))
+    return q[0] if single else q
+
+
+def yaw_pitch_quat(yaw: np.ndarray, pitch: np.ndarray | float = 0.0) -> np.ndarray:
+    """Quaternion of a level camera with heading ``yaw`` (0 looks along +z, +pi/2 along +x) and
+    ``pitch`` (radians, positive looks up)."""
+    yaw = np.asarray(yaw, float)
+    pitch = np.broadcast_to(np.asarray(pitch, float), yaw.shape)
+    f = np.stack([np.sin(yaw) * np.cos(pitch), np.sin(pitch), np.cos(yaw) * np.cos(pitch)], -1)
+    return look_at(np.zeros_like(f), f)
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """Rotation about world +y by ``yaw`` radians; yaw 0 keeps +z, yaw +pi/2 turns +z into +x."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3×3) taking the direction of ``a`` to that of ``b``."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-12:  # opposite: half a turn about any perpendicular axis
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    V = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + V + V @ V / (1 + c)
 
 
 def position_error(p_hat: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -279,3 +346,61 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Sim3:
     s = float(np.trace(np.diag(D) @ S) / var_s) if with_scale else 1.0
     t = mu_d - s * R @ mu_s
     return Sim3(s, R, t)
+
+
+def sim3_from_poses(p_src: np.ndarray, q_src: np.ndarray, p_dst: np.ndarray, q_dst: np.ndarray,
+                    use_rotations: bool = True) -> Sim3:
+    """Similarity with ``p_dst ≈ s R p_src + t`` and ``R(q_dst) ≈ R R(q_src)``.
+
+    With ``use_rotations`` ``R`` is the chordal mean of ``R(q_dst_i) R(q_src_i)^T`` (well posed
+    even for a short, nearly straight camera path), then ``s`` and ``t`` by least squares on the
+    centres; otherwise Umeyama on the centres alone.
+    """
+    if not use_rotations:
+        return umeyama(p_src, p_dst)
+    M = np.einsum("nij,nkj->ik", quat_to_matrix(q_dst), quat_to_matrix(q_src))
+    U, _, Vt = np.linalg.svd(M)
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ S @ Vt
+    x = np.asarray(p_src, float) @ R.T
+    y = np.asarray(p_dst, float)
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    scale = float(np.sum(xc * yc) / max(np.sum(xc * xc), 1e-300))
+    return Sim3(scale, R, y.mean(0) - scale * x.mean(0))
+
+
+def consensus_sim3(p_src: np.ndarray, q_src: np.ndarray, p_dst: np.ndarray, q_dst: np.ndarray,
+                   max_rotation_deg: float = 5.0, max_position_rel: float = 0.05,
+                   n_rounds: int = 3) -> tuple[Sim3, np.ndarray]:
+    """Sim(3) fitted to the largest group of cameras that agree, and that group (a mask).
+
+    Each camera alone proposes the rotation ``R_i = R(q_dst_i) R(q_src_i)^T``; the proposal shared
+    (within ``max_rotation_deg``) by the most cameras wins and :func:`sim3_from_poses` is fitted
+    to them. Then ``n_rounds`` times: keep the cameras within ``max_position_rel`` × the extent
+    of ``p_dst`` (90th-percentile spread) and ``max_rotation_deg`` after the fit, refit. Frames
+    that SfM registered in a wrong place (flipped, or stitched at the wrong scale) then show up
+    as large errors instead of dragging every other label off.
+    """
+    p_src, p_dst = np.asarray(p_src, float), np.asarray(p_dst, float)
+    R_i = np.einsum("nij,nkj->nik", quat_to_matrix(q_dst), quat_to_matrix(q_src))
+    n = len(R_i)
+    cos_max = math.cos(math.radians(max_rotation_deg))
+    candidates = np.arange(n) if n <= 400 else np.random.default_rng(0).choice(n, 400, replace=False)
+    # angle(R_i, R_j) <= t  <=>  trace(R_i^T R_j) >= 1 + 2 cos t
+    traces = np.einsum("cji,nji->cn", R_i[candidates], R_i)
+    agree = traces >= 1 + 2 * cos_max
+    mask = agree[int(np.argmax(agree.sum(1)))]
+    if mask.sum() < 3:
+        mask = np.ones(n, bool)
+    lo, hi = np.percentile(p_dst, [5, 95], axis=0)
+    tol = max_position_rel * max(float(np.linalg.norm(hi - lo)), 1e-9)
+    sim = sim3_from_poses(p_src[mask], np.asarray(q_src)[mask], p_dst[mask], np.asarray(q_dst)[mask])
+    for _ in range(n_rounds):
+        p2, q2 = sim.apply_poses(p_src, q_src)
+        ok = (np.linalg.norm(p2 - p_dst, axis=1) <= tol) & \
+             (rotation_error_deg(q2, q_dst) <= max_rotation_deg)
+        if ok.sum() < 3 or (ok == mask).all():
+            break
+        mask = ok
+        sim = sim3_from_poses(p_src[mask], np.asarray(q_src)[mask], p_dst[mask], np.asarray(q_dst)[mask])
+    return sim, mask

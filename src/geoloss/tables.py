@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from geoloss import thesis
+from geoloss import datasets, thesis
 
 
 def _norm(name: str) -> str:
@@ -50,8 +50,6 @@ def dataset_sizes(root: str | Path | None = None,
     present dataset that the thesis does not have. ``extra`` adds datasets that live elsewhere
     (e.g. the rendered synthetic suite in the step cache): ``{"synthetic/chess": path}``.
     """
-    from geoloss import datasets
-
     paper = thesis.dataset_sizes().rename(
         columns={"extents_m": "thesis_extents_m", "n_train": "thesis_n_train",
                  "n_test": "thesis_n_test"}

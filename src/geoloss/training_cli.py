@@ -5,29 +5,30 @@ Regimes (``--regime``):
 * ``heads`` (default, the CPU regime): the backbone is frozen, its features are extracted once
   and cached (:func:`geoloss.features.extract_features`), the three regressors are trained on
   them (:func:`geoloss.features.train_heads`);
-* ``finetune``: the whole network is trained on images (:func:`train_finetune`; a GPU job).
+* ``finetune``: the whole network is trained on images (:func:`geoloss.features.train_finetune`;
+  a GPU job).
 
 A run folder holds the trainer's ``checkpoint.pt``, ``log.jsonl``, ``config.json`` and
 ``run.json`` (regime, backbone, preprocessing, dataset), which ``geoloss evaluate`` reads to
 rebuild the model (:func:`geoloss.features.load_run`). Default run folder:
-``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>``.
+``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>``. torch-heavy modules (losses,
+features, train, evaluate) are imported inside the commands, so that ``geoloss --help`` is fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from geoloss.datasets import read_dataset
 from geoloss.errors import GeolossError
+from geoloss.paths import data_root
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from geoloss.train import TrainConfig
-
-__all__ = ["add_subcommand", "default_run_dir", "evaluate_run", "train_finetune"]
+__all__ = ["add_subcommand", "default_run_dir"]
 
 _BACKBONES = ("efficientnet-lite0", "googlenet")
 
@@ -35,79 +36,9 @@ _BACKBONES = ("efficientnet-lite0", "googlenet")
 def default_run_dir(dataset: str | Path, regime: str, backbone: str, loss_id: int | str,
                     seed: int) -> Path:
     """``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>`` (``6*`` → ``6star``)."""
-    from geoloss.paths import data_root
-
     scene = Path(dataset).resolve().name or "scene"
     loss = str(loss_id).replace("*", "star")
     return data_root() / "runs" / f"{scene}-{regime}-{backbone}-loss{loss}-seed{seed}"
-
-
-def train_finetune(
-    backbone: str,
-    table: pd.DataFrame,
-    loss_id: int | str | None,
-    config: TrainConfig | None,
-    out_dir: str | Path,
-    *,
-    short_side: int = 256,
-    crop: int = 224,
-    resume: bool = False,
-    progress: bool = True,
-    cache_dir: str | Path | None = None,
-) -> Path:
-    """Train the whole network (backbone and heads) on images with random crops; the checkpoint.
-
-    Images: :func:`geoloss.features.pose_dataset` (the backbone's normalisation, a random
-    ``crop`` of the frame resized to ``short_side``, drawn per epoch from ``config.seed``).
-    The model is :func:`geoloss.features.build_model` with ``config.seed``, not frozen.
-    """
-    from geoloss import features as ft
-    from geoloss.train import ImageSet, TrainConfig, train
-
-    config = config if config is not None else TrainConfig()
-    if loss_id is not None:
-        config = dataclasses.replace(config, loss_id=loss_id)
-    model = ft.build_model(backbone, freeze_backbone=False, seed=config.seed)
-    dataset = ft.pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
-                              cache_dir=cache_dir, progress=progress)
-    info = {"regime": "finetune", "backbone": backbone, "head": model.head_name,
-            "model_seed": int(config.seed), "dataset": table.attrs.get("root"),
-            "short_side": int(short_side), "crop": int(crop), "n_crops": None}
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    ft.write_run_info(out_dir, info, resume=resume)
-    return train(model, ImageSet(dataset), config, out_dir, resume=resume, progress=progress)
-
-
-def evaluate_run(checkpoint: str | Path, dataset: str | Path | None = None, split: str = "test",
-                 batch_size: int = 32, progress: bool = False,
-                 root: str | Path | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Per-frame predictions and errors (:func:`geoloss.evaluate.predict`) of a run on a split.
-
-    ``dataset``: the scene folder (default: the run's). Heads runs evaluate the heads on the
-    split's cached centre-crop features; finetune runs the full model on the centre crops.
-    Returns the table (with an ``image`` column) and the run's ``run.json``.
-    """
-    from geoloss import evaluate as ev
-    from geoloss import features as ft
-    from geoloss.datasets import read_dataset
-
-    model, info = ft.load_run(checkpoint)
-    path = dataset if dataset is not None else info.get("dataset")
-    if not path:
-        raise GeolossError(f"{checkpoint}: the run records no dataset; pass --dataset")
-    table = read_dataset(path)
-    mask = (table["split"] == split).to_numpy() if split != "all" else slice(None)
-    images = table["image"].to_numpy()[mask].tolist()
-    if not images:
-        raise GeolossError(f"{path}: no {split!r} frames")
-    if info["regime"] == "heads":
-        data: Any = ft.extract_features(model, table, split, info["short_side"], info["crop"],
-                                        batch_size, progress, root=root)
-    else:
-        cache = Path(root) / "frames" if root is not None else None
-        data = ft.pose_dataset(table, info["backbone"], False, info["short_side"], info["crop"],
-                               split=split, cache_dir=cache, progress=progress)
-    return ev.predict(model, data, batch_size=batch_size, images=images), info
 
 
 def _loss_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -125,7 +56,6 @@ def _loss_options(args: argparse.Namespace) -> dict[str, Any]:
 def _cmd_train(args: argparse.Namespace) -> int:
     from geoloss import features as ft
     from geoloss import losses
-    from geoloss.datasets import read_dataset
     from geoloss.train import TrainConfig, read_log
 
     if args.loss not in losses.IDS:
@@ -147,7 +77,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                               crop=args.crop, n_crops=args.crops, resume=args.resume,
                               progress=progress)
     else:
-        ckpt = train_finetune(args.backbone, table, None, config, out,
+        ckpt = ft.train_finetune(args.backbone, table, None, config, out,
                               short_side=args.short_side, crop=args.crop, resume=args.resume,
                               progress=progress)
     log = read_log(out)
@@ -170,7 +100,7 @@ def _format_summary(table: pd.DataFrame) -> str:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from geoloss import evaluate as ev
 
-    frames, info = evaluate_run(args.checkpoint, args.dataset, args.split, args.batch_size,
+    frames, info = ev.evaluate_run(args.checkpoint, args.dataset, args.split, args.batch_size,
                                 progress=not args.quiet)
     ckpt = Path(args.checkpoint)
     name = (ckpt if ckpt.is_dir() else ckpt.parent).resolve().name

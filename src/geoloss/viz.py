@@ -12,6 +12,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from geoloss import evaluate, geometry, photogrammetry
+from geoloss.errors import GeolossError
+from geoloss.geometry import quat_to_matrix
+from geoloss.scenes import build_scene, floor_plan
+
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.axes import Axes
@@ -46,7 +51,6 @@ def plot_cumulative_errors(errors_by_method: Mapping[str, pd.DataFrame], kind: s
     import pandas as pd
     import seaborn as sns
 
-    from geoloss import evaluate
 
     column = evaluate._column(kind)
     if ax is None:
@@ -225,12 +229,9 @@ def plot_sfm_cloud(sfm_dir, sim=None, ax=None, max_points: int = 20000, frustum_
     """
     import matplotlib.pyplot as plt
 
-    from geoloss import geometry
-    from geoloss import photogrammetry as pg
-
-    rec = pg.load_model(sfm_dir)
-    xyz, rgb = pg._points(rec)
-    _, p, q = pg._camera_centres(rec)
+    rec = photogrammetry.load_model(sfm_dir)
+    xyz, rgb = photogrammetry.model_points(rec)
+    _, p, q = photogrammetry.camera_poses(rec)
     if sim is not None:
         xyz = sim.apply_points(xyz) if len(xyz) else xyz
         p, q = sim.apply_poses(p, q) if len(p) else (p, q)
@@ -274,7 +275,6 @@ def plot_sfm_clouds(runs: Mapping, sims: Mapping | None = None, ncols: int = 3):
     a model shows its label and "no model" (like ``tab:failedwestwing``)."""
     import matplotlib.pyplot as plt
 
-    from geoloss.errors import GeolossError
 
     n = max(len(runs), 1)
     ncols = min(ncols, n)
@@ -401,16 +401,11 @@ def plot_camera_paths(tables_or_poses, scene=None, ax: Axes | None = None, tick_
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Rectangle
 
-    from geoloss.geometry import quat_to_matrix
 
     ax = ax or plt.subplots(figsize=(6, 5))[1]
     if isinstance(scene, str):
-        from geoloss.scenes import build_scene
-
         scene = build_scene(scene)
     if scene is not None:
-        from geoloss.scenes.showcase import floor_plan
-
         for x0, z0, x1, z1 in scene.obstacles:
             ax.add_patch(Rectangle((x0, z0), x1 - x0, z1 - z0, color="0.88", zorder=0))
         ax.add_collection(LineCollection(floor_plan(scene, plan_height), colors="0.35", linewidths=1.0,
@@ -453,7 +448,7 @@ def plot_sift_keypoints(image, keypoints, ax: Axes | None = None, title: str | N
                         max_drawn: int = 2000) -> Axes:
     """``image`` with its SIFT ``keypoints`` drawn on it — (N, 2) ``x, y`` in pixels, or (N, 4)
     with ``scale`` (pixels; circle radius = 2 scales) and ``orientation`` (radians; a radius
-    line), as :func:`geoloss.scenes.showcase.sift_keypoints` returns — and the count in the
+    line), as :func:`geoloss.photogrammetry.sift_keypoints` returns — and the count in the
     title. COLMAP's ``+0.5`` pixel-centre offset is undone for drawing."""
     import matplotlib.pyplot as plt
     from matplotlib.collections import EllipseCollection, LineCollection

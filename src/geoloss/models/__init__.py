@@ -12,8 +12,9 @@ from typing import Any
 
 from geoloss.models.baselines import BayesianPoseNet, LSTMPoseNet
 from geoloss.models.efficientnet import EfficientNetLite0
+from geoloss.models.googlenet import GoogLeNet, load_googlenet_weights
 from geoloss.models.heads import MCPrediction, Taps, mc_sample
-from geoloss.models.posenet import GoogLeNet, PoseNet, load_googlenet_weights
+from geoloss.models.posenet import PoseNet
 from geoloss.models.regressor import PoseRegressor
 
 __all__ = [

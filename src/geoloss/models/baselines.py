@@ -12,6 +12,7 @@ from typing import Any
 
 from torch import Tensor
 
+from geoloss.models.googlenet import load_googlenet_weights
 from geoloss.models.heads import MCPrediction
 from geoloss.models.regressor import PoseRegressor
 
@@ -23,8 +24,6 @@ MC_SAMPLES = 40
 
 def _googlenet_weights(model: PoseRegressor, weights: str | Path | None) -> None:
     if weights is not None:
-        from geoloss.models.posenet import load_googlenet_weights
-
         load_googlenet_weights(model, weights)
 
 

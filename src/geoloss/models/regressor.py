@@ -24,6 +24,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from geoloss.models.efficientnet import EfficientNetLite0
+from geoloss.models.googlenet import GoogLeNet, load_googlenet_weights
 from geoloss.models.heads import (
     FinalPoseHead,
     LSTMPoseHead,
@@ -43,8 +45,6 @@ HEADS = ("posenet", "bayesian", "lstm")
 
 def _make_backbone(name: str, pretrained: bool | str | Path | None) -> nn.Module:
     if name == "googlenet":
-        from geoloss.models.posenet import GoogLeNet, load_googlenet_weights
-
         if pretrained is True:
             raise ValueError("no GoogLeNet weights ship with geoloss: pass the path of a "
                              "torchvision googlenet state dict, or pretrained=False")
@@ -53,8 +53,6 @@ def _make_backbone(name: str, pretrained: bool | str | Path | None) -> nn.Module
             load_googlenet_weights(net, pretrained)
         return net
     if name == "efficientnet-lite0":
-        from geoloss.models.efficientnet import EfficientNetLite0
-
         weights = True if pretrained is None else pretrained
         return EfficientNetLite0(pretrained=weights, num_classes=None)
     raise ValueError(f"unknown backbone {name!r}; known: {', '.join(BACKBONES)}")

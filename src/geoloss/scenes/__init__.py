@@ -8,9 +8,9 @@ ground truth (RGB, depth, pose in the :mod:`geoloss.geometry` convention) in the
 
 Submodules: :mod:`~geoloss.scenes.textures`, :mod:`~geoloss.scenes.mesh`,
 :mod:`~geoloss.scenes.builders`, :mod:`~geoloss.scenes.cameras`, :mod:`~geoloss.scenes.render`,
-:mod:`~geoloss.scenes.trajectories`, :mod:`~geoloss.scenes.writers`, :mod:`~geoloss.scenes.suite`,
-:mod:`~geoloss.scenes.showcase` (the scenes notebook's helpers: sample and hard frames, camera
-paths, SIFT, the cached rich-vs-plain SfM check).
+:mod:`~geoloss.scenes.trajectories`, :mod:`~geoloss.scenes.writers`, :mod:`~geoloss.scenes.suite`
+(the 21 scenes standing in for the thesis' datasets, rendered in the 7Scenes layout),
+:mod:`~geoloss.scenes.capture` (captures for SfM: one writer, one schema).
 open3d and PyAV are imported only inside the functions that need them.
 """
 
@@ -23,35 +23,35 @@ from geoloss.scenes.cameras import (
     Camera,
     get_camera,
 )
-from geoloss.scenes.mesh import Light, Material, MeshBuilder, Scene
+from geoloss.scenes.capture import capture_camera, merge_captures, read_ground_truth, render_capture
+from geoloss.scenes.mesh import Light, Material, MeshBuilder, Scene, floor_plan
 from geoloss.scenes.render import Frame, Renderer, RenderOptions, render_frames
 from geoloss.scenes.suite import (
-    PROFILES,
     SCENES,
     SceneSpec,
     build_scene,
     camera_for,
     plan_sequences,
     render_scene,
-    render_sequence,
+    scene_spec,
     suite_table,
 )
 from geoloss.scenes.trajectories import (
     Trajectory,
     handheld,
-    look_at,
+    orbit,
+    photos,
     survey,
     turtlebot_compound,
     turtlebot_line,
     turtlebot_spin,
-    yaw_pitch_quat,
 )
 
 __all__ = [
-    "CAMERAS", "DSLR", "KINECT_7SCENES", "KINECT_TURTLEBOT", "PROFILES", "SCENES", "Camera", "Frame",
+    "CAMERAS", "DSLR", "KINECT_7SCENES", "KINECT_TURTLEBOT", "SCENES", "Camera", "Frame",
     "Light", "Material", "MeshBuilder", "RenderOptions", "Renderer", "Room", "Scene", "SceneSpec",
     "Trajectory", "build_building_floor", "build_outdoor", "build_room", "build_scene", "camera_for",
-    "get_camera", "handheld", "look_at", "plan_sequences", "render_frames", "render_scene",
-    "render_sequence", "suite_table", "survey", "turtlebot_compound", "turtlebot_line",
-    "turtlebot_spin", "yaw_pitch_quat",
+    "capture_camera", "floor_plan", "get_camera", "handheld", "merge_captures", "orbit", "photos",
+    "plan_sequences", "read_ground_truth", "render_capture", "render_frames", "render_scene",
+    "scene_spec", "suite_table", "survey", "turtlebot_compound", "turtlebot_line", "turtlebot_spin",
 ]

@@ -21,202 +21,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from geoloss.scenes.mesh import Light, Material, MeshBuilder, Scene, yaw_matrix
+from geoloss.scenes.furniture import (
+    UP,
+    Ctx,
+    Wall,
+    bookcase,
+    boxes,
+    cabinet,
+    chair,
+    desk,
+    footprint,
+    hang,
+    printer_3d,
+)
+from geoloss.scenes.mesh import Light, MeshBuilder, Scene
 from geoloss.scenes.textures import TextureAtlas
 
 __all__ = ["Room", "build_building_floor", "build_outdoor", "build_room"]
-
-_UP = np.array([0.0, 1.0, 0.0])
-
-
-@dataclass
-class _Ctx:
-    """State shared by the furniture helpers of one scene."""
-
-    mb: MeshBuilder
-    atlas: TextureAtlas
-    rng: np.random.Generator  # layout: where furniture goes (the same for plain and rich)
-    richness: float
-    repetition: float
-    specular: float
-    canonical: dict[str, int] = field(default_factory=dict)
-    obstacles: list = field(default_factory=list)
-    targets: list = field(default_factory=list)
-    tex_rng: np.random.Generator | None = None  # texture seeds
-    deco: np.random.Generator | None = None  # posters, clutter (richness-dependent draws)
-
-    def __post_init__(self):
-        # separate streams, so a richer room keeps the plain room's furniture layout
-        seeds = self.rng.integers(1 << 31, size=2)
-        self.tex_rng = self.tex_rng or np.random.default_rng(seeds[0])
-        self.deco = self.deco or np.random.default_rng(seeds[1])
-
-    @property
-    def contrast(self) -> float:
-        return float(np.clip(0.2 + 0.8 * self.richness, 0.0, 1.0))
-
-    def seed_for(self, kind: str) -> int:
-        """A texture seed; with probability ``repetition`` the canonical one of ``kind``."""
-        if kind not in self.canonical:
-            self.canonical[kind] = int(self.tex_rng.integers(1 << 31))
-            return self.canonical[kind]
-        if self.tex_rng.random() < self.repetition:
-            return self.canonical[kind]
-        return int(self.tex_rng.integers(1 << 31))
-
-    def mat(self, kind: str, tile_m=(1.0, 1.0), contrast: float | None = None, seed: int | None = None,
-            tint=(1.0, 1.0, 1.0), specular: float = 0.0, shininess: float = 40.0,
-            emissive: bool = False, **style) -> Material:
-        c = self.contrast if contrast is None else contrast
-        s = self.seed_for(kind) if seed is None else seed
-        return Material(self.atlas.add(kind, s, c, **style), tile_m, tint, specular, shininess, emissive)
-
-    def repeat(self) -> bool:
-        return self.tex_rng.random() < self.repetition
-
-
-@dataclass
-class _Wall:
-    """A straight wall: floor point ``a``, unit direction ``e``, inward normal ``n``, length."""
-
-    a: np.ndarray
-    e: np.ndarray
-    n: np.ndarray
-    length: float
-    free: list = field(default_factory=list)  # free (s0, s1) intervals for tall items
-
-    def point(self, s: float, y: float, off: float = 0.0) -> np.ndarray:
-        return self.a + self.e * s + _UP * y + self.n * off
-
-    @property
-    def yaw_facing_in(self) -> float:
-        """Yaw of furniture standing against this wall with its front (+z) facing the room."""
-        return float(np.arctan2(self.n[0], self.n[2]))
-
-
-def _hang(ctx: _Ctx, wall: _Wall, s: float, top: float, w: float, h: float, mat: Material,
-          off: float = 0.01) -> None:
-    """A flat item (poster, whiteboard, window, door) on a wall: left edge at ``s``, top at y."""
-    corner = wall.point(s, top, off)
-    ctx.mb.quad(corner, wall.e * w, -_UP * h, mat)
-    ctx.targets.append(wall.point(s + w / 2, top - h / 2, off))
-
-
-# --- furniture -------------------------------------------------------------------------------
-
-
-def _footprint(base, w, d, yaw) -> tuple[float, float, float, float]:
-    R = yaw_matrix(yaw)
-    corners = np.array([[sx * w / 2, 0, sz * d / 2] for sx in (-1, 1) for sz in (-1, 1)]) @ R.T
-    c = corners + np.asarray(base)
-    return (float(c[:, 0].min()), float(c[:, 2].min()), float(c[:, 0].max()), float(c[:, 2].max()))
-
-
-def _local(base, yaw, x, y, z) -> np.ndarray:
-    return np.asarray(base, float) + yaw_matrix(yaw) @ np.array([x, y, z], float)
-
-
-def desk(ctx: _Ctx, base, yaw: float, w: float = 1.4, d: float = 0.7, h: float = 0.75,
-         clutter: bool = True, top_mat: Material | None = None) -> None:
-    """A desk (wooden top, metal legs) with a monitor, keyboard, books and papers on it."""
-    mb = ctx.mb
-    top = top_mat or ctx.mat("wood", (1.2, 1.2), colour=(170, 130, 90))
-    legs = ctx.mat("metal", (0.5, 0.5), colour=(60, 60, 65), drawers=1)
-    mb.box(_local(base, yaw, 0, h - 0.03, 0), (w, 0.03, d), yaw, top)
-    for sx in (-1, 1):
-        for sz in (-1, 1):
-            mb.box(_local(base, yaw, sx * (w / 2 - 0.04), 0, sz * (d / 2 - 0.04)), (0.04, h - 0.03, 0.04), yaw, legs)
-    mb.box(_local(base, yaw, 0, 0.25, -d / 2 + 0.03), (w - 0.1, 0.45, 0.02), yaw, legs)  # modesty panel
-    ctx.obstacles.append(_footprint(base, w, d, yaw))
-    ctx.targets.append(_local(base, yaw, 0, h + 0.2, 0))
-    if not clutter:
-        return
-    rng = ctx.deco
-    if rng.random() < 0.5 + 0.5 * ctx.richness:  # monitor on a stand
-        scr = ctx.mat("screen", None)
-        dark = ctx.mat("plain", (0.5, 0.5), colour=(30, 30, 32), specular=0.3 * ctx.specular)
-        mx = rng.uniform(-0.3, 0.3) * w
-        mb.box(_local(base, yaw, mx, h, -d / 2 + 0.2), (0.2, 0.02, 0.15), yaw, dark)
-        mb.box(_local(base, yaw, mx, h, -d / 2 + 0.2), (0.04, 0.2, 0.04), yaw, dark)
-        mb.box(_local(base, yaw, mx, h + 0.12, -d / 2 + 0.17), (0.55, 0.34, 0.03), yaw,
-               {"default": dark, "front": scr})
-        kb = ctx.mat("pattern", (0.1, 0.1), contrast=0.3)
-        mb.box(_local(base, yaw, mx, h, -d / 2 + 0.45), (0.45, 0.02, 0.15), yaw, kb)
-    n_items = int(rng.poisson(0.5 + 3.5 * ctx.richness))
-    for _ in range(n_items):
-        kind = rng.choice(["books", "box", "papers", "mug", "pattern"])
-        x, z = rng.uniform(-0.45, 0.45) * w, rng.uniform(-0.35, 0.35) * d
-        rot = yaw + rng.uniform(-0.5, 0.5)
-        b = _local(base, yaw, x, h, z)
-        if kind == "books":
-            mb.box(b, (0.22, rng.uniform(0.05, 0.2), 0.3), rot,
-                   {"default": ctx.mat("bookshelf", None, shelves=1), "top": ctx.mat("pattern", None)})
-        elif kind == "box":
-            s = rng.uniform(0.15, 0.35, 3)
-            mb.box(b, s, rot, ctx.mat("cardboard", None))
-        elif kind == "papers":
-            mb.box(b, (0.21, 0.005, 0.297), rot, ctx.mat("poster", None, contrast=0.4 * ctx.contrast))
-        elif kind == "mug":
-            mb.box(b, (0.08, 0.1, 0.08), rot, ctx.mat("pattern", (0.2, 0.2)))
-        else:
-            mb.box(b, rng.uniform(0.1, 0.3, 3), rot, ctx.mat("pattern", None))
-
-
-def chair(ctx: _Ctx, base, yaw: float, mat: Material | None = None) -> None:
-    """An office chair: seat, backrest, a post and a five-star-ish base (boxes)."""
-    mb = ctx.mb
-    fab = mat or ctx.mat("fabric", (0.3, 0.3))
-    blk = ctx.mat("plain", (0.5, 0.5), colour=(35, 35, 38))
-    mb.box(_local(base, yaw, 0, 0.42, 0), (0.46, 0.07, 0.46), yaw, fab)
-    mb.box(_local(base, yaw, 0, 0.55, -0.22), (0.44, 0.45, 0.05), yaw, fab)
-    mb.box(_local(base, yaw, 0, 0.05, 0), (0.05, 0.37, 0.05), yaw, blk)
-    mb.box(_local(base, yaw, 0, 0.0, 0), (0.55, 0.05, 0.06), yaw, blk)
-    mb.box(_local(base, yaw, 0, 0.0, 0), (0.06, 0.05, 0.55), yaw, blk)
-    ctx.obstacles.append(_footprint(base, 0.55, 0.55, yaw))
-
-
-def bookcase(ctx: _Ctx, base, yaw: float, w: float = 1.0, h: float = 1.9, d: float = 0.35) -> None:
-    """A bookcase: wooden carcass, its front a stretched tile of book spines."""
-    side = ctx.mat("wood", (1.0, 1.0), colour=(140, 100, 65))
-    books = ctx.mat("bookshelf", None, shelves=max(2, round(h / 0.45)))
-    ctx.mb.box(base, (w, h, d), yaw, {"default": side, "front": books})
-    ctx.obstacles.append(_footprint(base, w, d, yaw))
-    ctx.targets.append(_local(base, yaw, 0, h * 0.6, d / 2))
-
-
-def cabinet(ctx: _Ctx, base, yaw: float, w: float = 0.6, h: float = 1.0, d: float = 0.5,
-            colour=(150, 155, 160), drawers: int = 3) -> None:
-    """A metal filing cabinet; its top can hold boxes."""
-    front = ctx.mat("metal", None, colour=colour, drawers=drawers, specular=0.3 * ctx.specular)
-    body = ctx.mat("metal", (0.5, 0.5), colour=colour, drawers=1)
-    ctx.mb.box(base, (w, h, d), yaw, {"default": body, "front": front})
-    ctx.obstacles.append(_footprint(base, w, d, yaw))
-    ctx.targets.append(_local(base, yaw, 0, h * 0.7, d / 2))
-    if h < 1.3 and ctx.deco.random() < ctx.richness:
-        ctx.mb.box(_local(base, yaw, 0, h, 0), ctx.deco.uniform(0.2, 0.45, 3), yaw + ctx.deco.uniform(-0.3, 0.3),
-                   ctx.mat("cardboard", None))
-
-
-def printer_3d(ctx: _Ctx, base, yaw: float) -> None:
-    """A 3D printer (the UWA lab is a 3D-printing lab): a box with a dark window and a screen."""
-    s = ctx.rng.uniform(0.4, 0.6)
-    body = ctx.mat("plain", (0.5, 0.5), colour=(225, 225, 222), specular=0.4 * ctx.specular)
-    glass = ctx.mat("plain", (0.5, 0.5), colour=(40, 45, 50), specular=0.8 * ctx.specular, shininess=80)
-    ctx.mb.box(base, (s, s * 1.1, s), yaw, {"default": body, "front": glass})
-    ctx.mb.box(_local(base, yaw, s * 0.3, s * 0.1, s / 2 + 0.01), (0.1, 0.06, 0.01), yaw, ctx.mat("screen", None))
-
-
-def boxes(ctx: _Ctx, base, yaw: float) -> None:
-    """A stack of cardboard or patterned boxes."""
-    y = 0.0
-    for _ in range(int(ctx.rng.integers(1, 4))):
-        s = ctx.rng.uniform(0.25, 0.5, 3)
-        kind = "cardboard" if ctx.rng.random() < 0.6 else "pattern"
-        ctx.mb.box(_local(base, yaw, 0, y, 0), s, yaw + ctx.rng.uniform(-0.2, 0.2), ctx.mat(kind, None))
-        y += s[1]
-    ctx.obstacles.append(_footprint(base, 0.5, 0.5, yaw))
-    ctx.targets.append(_local(base, yaw, 0, y / 2, 0))
-
 
 # --- rooms -----------------------------------------------------------------------------------
 
@@ -245,7 +66,7 @@ class Room:
     unique_surfaces: bool = False
 
 
-def _room_walls(r: Room) -> list[_Wall]:
+def _room_walls(r: Room) -> list[Wall]:
     x0, z0 = r.origin
     w, _, d = r.size
     pts = [(x0, z0), (x0 + w, z0), (x0 + w, z0 + d), (x0, z0 + d)]
@@ -255,8 +76,8 @@ def _room_walls(r: Room) -> list[_Wall]:
         e = np.array([b[0] - a[0], 0.0, b[1] - a[1]])
         length = float(np.linalg.norm(e))
         e /= length
-        n = np.cross(-_UP, e)  # the wall's texture side, the room's inside
-        walls.append(_Wall(np.array([a[0], 0.0, a[1]]), e, n, length, [(0.0, length)]))
+        n = np.cross(-UP, e)  # the wall's texture side, the room's inside
+        walls.append(Wall(np.array([a[0], 0.0, a[1]]), e, n, length, [(0.0, length)]))
     return walls
 
 
@@ -272,7 +93,7 @@ def _take(free: list, width: float, rng: np.random.Generator, margin: float = 0.
     return s
 
 
-def _add_room_shell(ctx: _Ctx, r: Room) -> list[_Wall]:
+def _add_room_shell(ctx: Ctx, r: Room) -> list[Wall]:
     mb = ctx.mb
     x0, z0 = r.origin
     w, h, d = r.size
@@ -301,7 +122,7 @@ def _add_room_shell(ctx: _Ctx, r: Room) -> list[_Wall]:
         for s0, s1, _, _ in r.openings.get(i, ()):
             _reserve(segs, s0, s1)
         for s0, s1 in segs:
-            mb.quad(wl.point(s0, 0.1, 0.005), wl.e * (s1 - s0), -_UP * 0.1, skirt)
+            mb.quad(wl.point(s0, 0.1, 0.005), wl.e * (s1 - s0), -UP * 0.1, skirt)
     # ceiling lamps: emissive panels with a point light under each
     lamp = ctx.mat("plain", (0.6, 0.6), colour=(255, 252, 240), contrast=0.0, emissive=True)
     lights = []
@@ -329,7 +150,7 @@ def _reserve(free: list, s0: float, s1: float) -> None:
     free[:] = out
 
 
-def _furnish_walls(ctx: _Ctx, r: Room, walls: list[_Wall]) -> None:
+def _furnish_walls(ctx: Ctx, r: Room, walls: list[Wall]) -> None:
     """Doors, windows, tall and low furniture along the walls, then posters above them."""
     rng = ctx.rng
     h = r.size[1]
@@ -342,14 +163,14 @@ def _furnish_walls(ctx: _Ctx, r: Room, walls: list[_Wall]) -> None:
         if s is not None:
             if rng.random() >= r.repetition:
                 door_mat = ctx.mat("door", None)
-            _hang(ctx, walls[wi], s, 2.05, 0.9, 2.05, door_mat)
+            hang(ctx, walls[wi], s, 2.05, 0.9, 2.05, door_mat)
             _reserve(high_free[wi], s, s + 0.9)
     for _ in range(r.windows):
         wi = int(rng.integers(4))
         ww = float(rng.uniform(1.0, 1.8))
         s = _take(high_free[wi], ww, rng, 0.2)
         if s is not None:
-            _hang(ctx, walls[wi], s, min(h - 0.3, 2.1), ww, 1.2, window_mat)
+            hang(ctx, walls[wi], s, min(h - 0.3, 2.1), ww, 1.2, window_mat)
             _reserve(walls[wi].free, s, s + ww) if rng.random() < 0.3 else None
     # furniture against walls
     style = r.style
@@ -413,7 +234,7 @@ def _furnish_walls(ctx: _Ctx, r: Room, walls: list[_Wall]) -> None:
             if s is not None:
                 wb = ctx.mat("whiteboard", None, scribbles=int(rng.poisson(4 * ctx.richness)) if ctx.richness > 0.3 else 0,
                              specular=0.7 * ctx.specular, shininess=30)
-                _hang(ctx, wl, s, 2.0, ww, 1.1, wb, off=0.015)
+                hang(ctx, wl, s, 2.0, ww, 1.1, wb, off=0.015)
         n_post = int(rng.poisson(0.2 + 1.6 * ctx.richness * wl.length / 2.0))
         for _ in range(n_post):
             kind = "poster" if rng.random() < 0.65 else "picture"
@@ -423,10 +244,10 @@ def _furnish_walls(ctx: _Ctx, r: Room, walls: list[_Wall]) -> None:
             if s is None:
                 break
             top = float(rng.uniform(1.5 + ph / 2, min(h - 0.2, 1.6 + ph)))
-            _hang(ctx, wl, s, top, pw, ph, ctx.mat(kind, None), off=0.012)
+            hang(ctx, wl, s, top, pw, ph, ctx.mat(kind, None), off=0.012)
 
 
-def _furnish_rows(ctx: _Ctx, r: Room) -> None:
+def _furnish_rows(ctx: Ctx, r: Room) -> None:
     """Rows of identical desks with chairs in the room's middle (University offices)."""
     x0, z0 = r.origin
     w, _, d = r.size
@@ -442,7 +263,7 @@ def _furnish_rows(ctx: _Ctx, r: Room) -> None:
             chair(ctx, (cx, 0, cz + 0.65), np.pi, mat=fab)
 
 
-def _style_extras(ctx: _Ctx, r: Room) -> None:
+def _style_extras(ctx: Ctx, r: Room) -> None:
     """The landmark object of a 7Scenes-like scene, near the room's centre."""
     x0, z0 = r.origin
     w, h, d = r.size
@@ -475,10 +296,10 @@ def _style_extras(ctx: _Ctx, r: Room) -> None:
         mb.box(fb + [0, 0.1, -0.26], (0.8, 0.6, 0.02), np.pi, ctx.mat("plain", None, colour=(25, 20, 18)))
         mb.box(fb + [0, 1.1, 0], (1.8, 0.06, 0.6), np.pi, ctx.mat("wood", None))
         ctx.targets.append(fb + [0, 0.6, -0.3])
-        ctx.obstacles.append(_footprint(fb, 1.8, 0.6, 0.0))
+        ctx.obstacles.append(footprint(fb, 1.8, 0.6, 0.0))
 
 
-def _stairs(ctx: _Ctx, r: Room) -> None:
+def _stairs(ctx: Ctx, r: Room) -> None:
     """A straight staircase up the middle of the room towards the back wall (Stairs)."""
     x0, z0 = r.origin
     w, h, d = r.size
@@ -503,7 +324,7 @@ def _stairs(ctx: _Ctx, r: Room) -> None:
 
 
 def build_room(name: str, room: Room, seed: int = 0,
-               camera_region: tuple | None = None, extra: Callable[[_Ctx], None] | None = None) -> Scene:
+               camera_region: tuple | None = None, extra: Callable[[Ctx], None] | None = None) -> Scene:
     """A closed room with furniture, wall items and ceiling lamps (see :class:`Room`).
 
     ``camera_region``: ``(min_xyz, max_xyz)`` where cameras go; default: the room shrunk by
@@ -511,7 +332,7 @@ def build_room(name: str, room: Room, seed: int = 0,
     """
     rng = np.random.default_rng(seed)
     atlas = TextureAtlas()
-    ctx = _Ctx(MeshBuilder(atlas, rng), atlas, rng, room.richness, room.repetition, room.specular)
+    ctx = Ctx(MeshBuilder(atlas, rng), atlas, rng, room.richness, room.repetition, room.specular)
     walls = _add_room_shell(ctx, room)
     if room.style == "stairs":
         _stairs(ctx, room)
@@ -550,7 +371,7 @@ def build_building_floor(name: str = "westwing", seed: int = 0, hallway_length: 
     """
     rng = np.random.default_rng(seed)
     atlas = TextureAtlas()
-    ctx = _Ctx(MeshBuilder(atlas, rng), atlas, rng, richness, 0.0, 0.5)
+    ctx = Ctx(MeshBuilder(atlas, rng), atlas, rng, richness, 0.0, 0.5)
     H = 2.8
     lobby = Room(size=(10.0, 3.2, 9.0), origin=(0.0, 0.0), richness=richness, floor="tiles",
                  windows=3, doors=1, lamps=(2, 2), openings={1: [(3.4, 5.6, 0.0, 2.4)]})
@@ -575,8 +396,8 @@ def build_building_floor(name: str = "westwing", seed: int = 0, hallway_length: 
         for wi in (0, 2):
             wl = walls[wi]
             pos = s if wi == 0 else hallway_length - s - 0.9
-            _hang(ctx, wl, pos, 2.05, 0.9, 2.05, door_mat)
-            _hang(ctx, wl, pos + 1.0, 1.6, 0.15, 0.15, sign)
+            hang(ctx, wl, pos, 2.05, 0.9, 2.05, door_mat)
+            hang(ctx, wl, pos + 1.0, 1.6, 0.15, 0.15, sign)
     ctx.richness = richness
     regions = {
         "lobby": (np.array([1.0, 1.1, 1.0]), np.array([9.0, 1.8, 8.0])),
@@ -594,7 +415,7 @@ def build_building_floor(name: str = "westwing", seed: int = 0, hallway_length: 
 # --- outdoor ---------------------------------------------------------------------------------
 
 
-def _building(ctx: _Ctx, x0: float, z0: float, w: float, d: float, h: float, yaw: float = 0.0,
+def _building(ctx: Ctx, x0: float, z0: float, w: float, d: float, h: float, yaw: float = 0.0,
               style: str = "stone", module: float = 6.0) -> None:
     rng = ctx.rng
     colour = {"stone": (205, 190, 160), "brick": (150, 80, 60), "render": (225, 220, 205),
@@ -605,7 +426,7 @@ def _building(ctx: _Ctx, x0: float, z0: float, w: float, d: float, h: float, yaw
     roof = ctx.mat("asphalt", (4.0, 4.0), colour=(70, 60, 60))
     base = (x0 + w / 2, 0.0, z0 + d / 2)
     ctx.mb.box(base, (w, h, d), yaw, {"default": fac, "top": roof, "bottom": roof})
-    ctx.obstacles.append(_footprint(base, w, d, yaw))
+    ctx.obstacles.append(footprint(base, w, d, yaw))
     for _ in range(max(1, int(w // 15))):
         ctx.targets.append(np.array([x0 + rng.uniform(0, w), rng.uniform(2, min(h, 12)), z0 + d / 2]))
 
@@ -618,7 +439,7 @@ def build_outdoor(name: str, extent: tuple[float, float], layout: str = "court",
     coarse (one facade repeat = 6 m) as in Cambridge Landmarks; the sky is drawn on misses."""
     rng = np.random.default_rng(seed)
     atlas = TextureAtlas()
-    ctx = _Ctx(MeshBuilder(atlas, rng), atlas, rng, richness, 0.3, 0.3)
+    ctx = Ctx(MeshBuilder(atlas, rng), atlas, rng, richness, 0.3, 0.3)
     W, D = extent
     mb = ctx.mb
     pad = 60.0

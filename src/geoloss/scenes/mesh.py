@@ -17,17 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geoloss.geometry import yaw_matrix
 from geoloss.scenes.textures import TILE_SIZE, TextureAtlas
 
-__all__ = ["Light", "Material", "MeshBuilder", "Scene", "yaw_matrix"]
+__all__ = ["Light", "Material", "MeshBuilder", "Scene", "floor_plan"]
 
 _UP = np.array([0.0, 1.0, 0.0])
-
-
-def yaw_matrix(yaw: float) -> np.ndarray:
-    """Rotation about world +y by ``yaw`` radians; yaw 0 keeps +z, yaw +pi/2 turns +z into +x."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 @dataclass(frozen=True)
@@ -265,3 +260,23 @@ class MeshBuilder:
             lights=lights,
             **kwargs,
         )
+
+
+def floor_plan(scene: Scene, height: float = 1.0) -> np.ndarray:
+    """The scene cut by the horizontal plane ``y = height`` (m): (M, 2, 2) segments in x–z,
+    walls and everything taller than ``height``."""
+    v = scene.vertices.astype(np.float64)[scene.triangles]  # (F, 3, 3)
+    y = v[:, :, 1] - height
+    segs = []
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        ya, yb = y[:, a], y[:, b]
+        cross = (ya * yb < 0)
+        t = np.where(cross, ya / np.where(cross, ya - yb, 1.0), 0.0)
+        pts = v[:, a, :] + t[:, None] * (v[:, b, :] - v[:, a, :])
+        segs.append((cross, pts[:, [0, 2]]))
+    # a triangle crossing the plane crosses it on exactly two edges
+    masks = np.stack([s[0] for s in segs], 1)
+    pts = np.stack([s[1] for s in segs], 1)  # (F, 3, 2)
+    keep = masks.sum(1) == 2
+    out = [pts[f][masks[f]] for f in np.flatnonzero(keep)]
+    return np.array(out, dtype=np.float64).reshape(-1, 2, 2)

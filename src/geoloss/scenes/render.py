@@ -51,7 +51,7 @@ import numpy as np
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes.cameras import Camera
 from geoloss.scenes.mesh import Scene
-from geoloss.scenes.textures import TILE_SIZE
+from geoloss.scenes.textures import TILE_SIZE, TextureAtlas
 
 __all__ = ["Frame", "RenderOptions", "Renderer", "render_frames"]
 
@@ -205,8 +205,6 @@ class Renderer:
         """Pickle without the ray-casting scene and the texture tiles: the packed texture
         (4 bytes a texel) travels instead of the atlas (12 bytes a texel, plus the tiles)."""
         from dataclasses import replace
-
-        from geoloss.scenes.textures import TextureAtlas
 
         atlas = self.scene.atlas
         light = replace(self.scene, atlas=TextureAtlas(names=list(atlas.names), offset=atlas.offset,

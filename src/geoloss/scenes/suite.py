@@ -34,50 +34,31 @@ from pathlib import Path
 import numpy as np
 
 from geoloss.cache import cached_dir
+from geoloss.datasets import write_7scenes_splits
+from geoloss.errors import GeolossError
+from geoloss.profiles import Profile, get_profile
 from geoloss.scenes.builders import Room, build_building_floor, build_outdoor, build_room
 from geoloss.scenes.cameras import Camera, get_camera
 from geoloss.scenes.mesh import Scene
+from geoloss.scenes.render import RenderOptions, render_frames
 from geoloss.scenes.trajectories import Trajectory, handheld, survey
+from geoloss.scenes.writers import SevenScenesSink, write_mesh_ply
 
 __all__ = [
-    "PROFILES",
     "SCENES",
     "SCENES_VERSION",
-    "Profile",
     "SceneSpec",
     "build_scene",
     "camera_for",
     "plan_sequences",
+    "look_targets_in",
     "render_scene",
-    "render_sequence",
+    "scene_spec",
     "suite_table",
 ]
 
 #: bump when a change of the scene code changes rendered bytes (invalidates cached renders)
 SCENES_VERSION = 2
-
-
-@dataclass(frozen=True)
-class Profile:
-    """How much to render: ``frames`` = thesis count × ``frame_scale`` (at least the minimums),
-    images at ``image_scale[camera]`` times the camera's resolution; ``shadows``: the default of
-    :func:`render_scene`'s ``shadows``."""
-
-    name: str
-    frame_scale: float
-    min_train: int
-    min_test: int
-    min_sequence: int
-    image_scale: dict[str, float]
-    shadows: bool = False
-
-
-PROFILES: dict[str, Profile] = {
-    "smoke": Profile("smoke", 1 / 200, 12, 6, 6, {"dslr": 1 / 6, "kinect7scenes": 0.5, "kinect_turtlebot": 0.5}),
-    "book": Profile("book", 1 / 20, 40, 20, 10, {"dslr": 0.25, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0}),
-    "paper": Profile("paper", 1.0, 1, 1, 1, {"dslr": 1.0, "kinect7scenes": 1.0, "kinect_turtlebot": 1.0},
-                     shadows=True),
-}
 
 
 @dataclass(frozen=True)
@@ -144,9 +125,8 @@ SCENES: dict[str, SceneSpec] = {s.name: s for s in [
 ]}
 
 
-def _spec(name: str) -> SceneSpec:
-    from geoloss.errors import GeolossError
-
+def scene_spec(name: str) -> SceneSpec:
+    """The :class:`SceneSpec` of suite scene ``name``; a one-line error for an unknown name."""
     if name not in SCENES:
         raise GeolossError(f"unknown scene {name!r}; `geoloss scenes list` shows the {len(SCENES)} scenes")
     return SCENES[name]
@@ -154,7 +134,7 @@ def _spec(name: str) -> SceneSpec:
 
 def build_scene(name: str, seed: int = 0) -> Scene:
     """Build suite scene ``name`` (a pure function of name and seed)."""
-    spec = _spec(name)
+    spec = scene_spec(name)
     if spec.builder == "room":
         params = dict(spec.params)
         params["size"] = tuple(params["size"])
@@ -168,21 +148,11 @@ def build_scene(name: str, seed: int = 0) -> Scene:
     raise ValueError(f"unknown builder {spec.builder!r}")
 
 
-def camera_for(name: str, profile: str) -> Camera:
+def camera_for(name: str, profile: str | Profile) -> Camera:
     """The scene's camera at the profile's resolution."""
-    spec = _spec(name)
+    spec = scene_spec(name)
     cam = get_camera(spec.camera)
-    return cam.scaled(_profile(profile).image_scale[cam.name])
-
-
-def _profile(profile: str | Profile) -> Profile:
-    from geoloss.errors import GeolossError
-
-    if isinstance(profile, Profile):  # a profile adjusted by render_scene(frame_scale=...)
-        return profile
-    if profile not in PROFILES:
-        raise GeolossError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    return PROFILES[profile]
+    return cam.scaled(get_profile(profile).image_scale[cam.name])
 
 
 def _counts(spec: SceneSpec, prof: Profile) -> tuple[int, int]:
@@ -199,12 +169,13 @@ def _split_sizes(total: int, n_seq: int, min_len: int) -> list[int]:
     return base
 
 
-def plan_sequences(name: str, profile: str, seed: int = 0, scene: Scene | None = None) -> list[dict]:
+def plan_sequences(name: str, profile: str | Profile, seed: int = 0,
+                   scene: Scene | None = None) -> list[dict]:
     """The sequences to render: ``[{sequence, split, trajectory}]``, numbered from 1.
 
     Each sequence gets its own generator ``default_rng([seed, sequence])``.
     """
-    spec, prof = _spec(name), _profile(profile)
+    spec, prof = scene_spec(name), get_profile(profile)
     scene = scene or build_scene(name, seed)
     n_tr, n_te = _counts(spec, prof)
     plan = []
@@ -218,12 +189,12 @@ def plan_sequences(name: str, profile: str, seed: int = 0, scene: Scene | None =
             if split == "train" and j == 0 and spec.survey_first:
                 traj = survey(region, length, rng)
             else:
-                traj = handheld(region, length, rng, targets=_targets_in(scene, region), speed=spec.speed)
+                traj = handheld(region, length, rng, targets=look_targets_in(scene, region), speed=spec.speed)
             plan.append({"sequence": k, "split": split, "trajectory": traj, "region": regions[(k - 1) % len(regions)][0]})
     return plan
 
 
-def _targets_in(scene: Scene, region) -> np.ndarray | None:
+def look_targets_in(scene: Scene, region) -> np.ndarray | None:
     """Look targets near a region (for a building floor: those of the room the camera is in)."""
     t = scene.look_targets
     if t is None or len(t) == 0:
@@ -236,10 +207,6 @@ def _targets_in(scene: Scene, region) -> np.ndarray | None:
 
 def _render_into(folder: Path, scene: Scene, camera: Camera, plan: list[dict], seed: int,
                  workers: int | None, progress: bool, shadows: bool, depth: bool = True) -> None:
-    from geoloss.datasets import write_7scenes_splits
-    from geoloss.scenes.render import RenderOptions, render_frames
-    from geoloss.scenes.writers import SevenScenesSink
-
     jobs, starts, index = [], [], 0
     for item in plan:
         traj: Trajectory = item["trajectory"]
@@ -259,11 +226,11 @@ def _render_into(folder: Path, scene: Scene, camera: Camera, plan: list[dict], s
                          [i["sequence"] for i in plan if i["split"] == "test"])
 
 
-def _meta(name: str, profile: str, seed: int, camera: Camera, plan: list[dict]) -> dict:
-    spec = _spec(name)
+def _meta(name: str, profile: Profile, seed: int, camera: Camera, plan: list[dict]) -> dict:
+    spec = scene_spec(name)
     return {
         "scene": name, "family": spec.family, "extents": spec.extents,
-        "profile": _profile(profile).name, "seed": seed,
+        "profile": get_profile(profile).name, "seed": seed,
         "camera": asdict(camera), "K": camera.K.tolist(),
         "sequences": [{"sequence": i["sequence"], "split": i["split"], "kind": i["trajectory"].kind,
                        "region": i["region"], "frames": len(i["trajectory"])} for i in plan],
@@ -284,23 +251,21 @@ def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Pa
     ``frame_scale``: override the profile's share of the thesis' image counts (e.g. 1/8 for a
     denser training set than ``book``'s 1/20).
     """
-    spec, prof = _spec(name), _profile(profile)
-    if frame_scale is not None:
+    spec, prof = scene_spec(name), get_profile(profile)
+    if frame_scale is not None:  # a denser (or sparser) suite than the profile's
         prof = replace(prof, frame_scale=float(frame_scale))
-        profile = prof
     shadows = prof.shadows if shadows is None else bool(shadows)
-    config = {"scene": asdict(spec), "profile": asdict(prof), "seed": int(seed), "shadows": bool(shadows),
-              "mesh": bool(mesh), "version": SCENES_VERSION}
+    render_settings = {k: v for k, v in asdict(prof).items() if k != "purpose"}
+    config = {"scene": asdict(spec), "profile": render_settings, "seed": int(seed),
+              "shadows": bool(shadows), "mesh": bool(mesh), "version": SCENES_VERSION}
 
     def build(folder: Path) -> None:
         scene = build_scene(name, seed)
-        camera = camera_for(name, profile)
-        plan = plan_sequences(name, profile, seed, scene)
+        camera = camera_for(name, prof)
+        plan = plan_sequences(name, prof, seed, scene)
         _render_into(folder, scene, camera, plan, seed, workers, progress, shadows)
-        (folder / "scene.json").write_text(json.dumps(_meta(name, profile, seed, camera, plan), indent=1))
+        (folder / "scene.json").write_text(json.dumps(_meta(name, prof, seed, camera, plan), indent=1))
         if mesh:
-            from geoloss.scenes.writers import write_mesh_ply
-
             write_mesh_ply(folder / "mesh.ply", scene)
 
     path = cached_dir("scenes", config, build, name=f"{name}-{prof.name}", overwrite=overwrite)
@@ -313,73 +278,6 @@ def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Pa
     return path
 
 
-def render_sequence(name: str, n_frames: int, kind: str = "survey", seed: int = 0,
-                    camera_scale: float | None = None, turns: float = 2.0, video: bool = False,
-                    workers: int | None = None, progress: bool = False, shadows: bool = False) -> Path:
-    """One sequence of ``n_frames`` of scene ``name`` as ``images/frame-XXXXXX.png`` plus
-    ``poses.csv`` (image, px..qz) and ``camera.json`` — the input of an SfM run; cached.
-
-    ``kind``: ``survey`` (full coverage, ``turns`` turns) or ``handheld``. ``camera_scale``
-    defaults to the ``book`` profile's resolution for the scene's camera. ``video`` also writes
-    ``video.mp4`` (10 fps: the kept frames of 50 fps video, every 5th). ``shadows``: shadow rays
-    (off by default, as at the ``book`` profile).
-    """
-    spec = _spec(name)
-    cam0 = get_camera(spec.camera)
-    scale = PROFILES["book"].image_scale[cam0.name] if camera_scale is None else float(camera_scale)
-    camera = cam0.scaled(scale)
-    config = {"scene": asdict(spec), "n": int(n_frames), "kind": kind, "seed": int(seed), "scale": scale,
-              "turns": turns, "video": video, "shadows": shadows, "version": SCENES_VERSION}
-
-    def build(folder: Path) -> None:
-        from PIL import Image
-
-        from geoloss.scenes.render import RenderOptions, render_frames
-
-        scene = build_scene(name, seed)
-        region = scene.camera_region
-        rng = np.random.default_rng([seed, 1000])
-        if kind == "survey":
-            traj = survey(region, n_frames, rng, turns=turns)
-        elif kind == "handheld":
-            traj = handheld(region, n_frames, rng, targets=_targets_in(scene, region), speed=spec.speed)
-        else:
-            raise ValueError(f"unknown sequence kind {kind!r}")
-        (folder / "images").mkdir()
-        sink = _PngSink(str(folder / "images"))
-        it = render_frames(scene, camera, traj.jobs(), options=RenderOptions(shadows=shadows), seed=seed,
-                           workers=workers, sink=sink)
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(it, total=len(traj), desc=f"render {name}", unit="frame")
-        rows = ["image,px,py,pz,qw,qx,qy,qz"]
-        for i, fname in enumerate(it):
-            rows.append(",".join([fname] + [f"{v:.9g}" for v in (*traj.p[i], *traj.q[i])]))
-        (folder / "poses.csv").write_text("\n".join(rows) + "\n")
-        (folder / "camera.json").write_text(json.dumps({"camera": asdict(camera), "K": camera.K.tolist()}, indent=1))
-        if video:
-            from geoloss.scenes.writers import write_video
-
-            files = sorted((folder / "images").glob("*.png"))
-            write_video(folder / "video.mp4", (np.asarray(Image.open(f)) for f in files), fps=10.0)
-
-    return cached_dir("scene_sequences", config, build, name=f"{name}-{kind}-{n_frames}")
-
-
-@dataclass(frozen=True)
-class _PngSink:
-    folder: str
-
-    def __call__(self, frame) -> str:
-        from PIL import Image
-
-        name = f"frame-{frame.index:06d}.png"
-        # zlib level 1: a quarter of the default's time (which is longer than the rendering)
-        Image.fromarray(frame.rgb).save(Path(self.folder) / name, compress_level=1)
-        return name
-
-
 def suite_table(profile: str | None = None) -> list[dict]:
     """One row per scene: family, extents, the thesis' counts and (with ``profile``) the rendered ones."""
     rows = []
@@ -387,7 +285,7 @@ def suite_table(profile: str | None = None) -> list[dict]:
         row = {"scene": s.name, "family": s.family, "extents_m": s.extents, "camera": s.camera,
                "train_paper": s.n_train, "test_paper": s.n_test}
         if profile is not None:
-            n_tr, n_te = _counts(s, _profile(profile))
+            n_tr, n_te = _counts(s, get_profile(profile))
             cam = camera_for(s.name, profile)
             row.update({f"train_{profile}": n_tr, f"test_{profile}": n_te, "resolution": f"{cam.width}×{cam.height}"})
         rows.append(row)

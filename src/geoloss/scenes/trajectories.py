@@ -11,6 +11,8 @@ moment the shutter opened (``shutter`` of a frame interval earlier).
 * :func:`survey` — the thesis' rule for photogrammetry capture: every wall is seen, including the
   one behind. The camera circles the room's middle while turning more than once all the way
   round, tilting up and down, so every direction is covered from several positions.
+* :func:`photos` — photos taken one by one: independent random positions, each looking at a
+  random point of interest (Experiment 0.3).
 * :func:`orbit` — the capture SfM likes best: a walk along an arc round the room's middle,
   always looking at it, so consecutive frames share most of the view and see it at several
   depths (strong parallax, no close-up of a single plane).
@@ -26,18 +28,17 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
-from geoloss.geometry import matrix_to_quat, quat_to_matrix
+from geoloss.geometry import look_at, matrix_to_quat, quat_to_matrix, yaw_pitch_quat
 
 __all__ = [
     "Trajectory",
     "handheld",
-    "look_at",
     "orbit",
+    "photos",
     "survey",
     "turtlebot_compound",
     "turtlebot_line",
     "turtlebot_spin",
-    "yaw_pitch_quat",
 ]
 
 
@@ -64,32 +65,6 @@ class Trajectory:
             qo = None if self.q_open is None else self.q_open[i]
             out.append((start_index + i, self.p[i], self.q[i], po, qo))
         return out
-
-
-def look_at(p: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Camera-to-world quaternion of a level (no roll) camera at ``p`` looking at ``target``.
-
-    Columns of ``R``: right ``x = (-y_world) x z``, down ``y = z x x``, forward ``z``.
-    """
-    single = np.ndim(p) == 1 and np.ndim(target) == 1
-    p, target = np.atleast_2d(p).astype(float), np.atleast_2d(target).astype(float)
-    f = target - p
-    f /= np.linalg.norm(f, axis=-1, keepdims=True)
-    down = np.array([0.0, -1.0, 0.0])
-    r = np.cross(down, f)
-    r /= np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-9)
-    d = np.cross(f, r)
-    q = matrix_to_quat(np.stack([r, d, f], axis=-1))
-    return q[0] if single else q
-
-
-def yaw_pitch_quat(yaw: np.ndarray, pitch: np.ndarray | float = 0.0) -> np.ndarray:
-    """Quaternion of a level camera with heading ``yaw`` (0 looks along +z, +pi/2 along +x) and
-    ``pitch`` (radians, positive looks up)."""
-    yaw = np.asarray(yaw, float)
-    pitch = np.broadcast_to(np.asarray(pitch, float), yaw.shape)
-    f = np.stack([np.sin(yaw) * np.cos(pitch), np.sin(pitch), np.cos(yaw) * np.cos(pitch)], -1)
-    return look_at(np.zeros_like(f), f)
 
 
 def _smooth_noise(rng: np.random.Generator, t: np.ndarray, freq_hz: float, dims: int) -> np.ndarray:
@@ -182,6 +157,21 @@ def survey(region, n_frames: int, rng: np.random.Generator, turns: float = 2.0,
     p, q = pose_at(s)
     po, qo = pose_at(s_open)
     return Trajectory(p, q, s * duration, "survey", po, qo)
+
+
+def photos(region, n_frames: int, rng: np.random.Generator,
+           targets: np.ndarray | None = None) -> Trajectory:
+    """Individually taken photos: independent random positions in ``region``, each looking at a
+    random one of ``targets`` (default: random points of an enlarged region) ± 0.3 m; no blur."""
+    lo, hi = (np.asarray(a, float) for a in region)
+    n = int(n_frames)
+    p = lo + rng.random((n, 3)) * (hi - lo)
+    if targets is None or len(targets) == 0:
+        targets = (lo + hi) / 2 + (rng.random((16, 3)) * 2 - 1) * ((hi - lo) / 2 + 2.0)
+    tgt = targets[rng.integers(0, len(targets), n)] + rng.normal(0, 0.3, (n, 3))
+    near = np.linalg.norm(tgt - p, axis=1) < 0.6
+    tgt[near] = p[near] + [0.0, 0.0, 1.0]
+    return Trajectory(p, look_at(p, tgt), np.arange(n, dtype=float), "photos", None, None)
 
 
 def orbit(region, n_frames: int, arc_deg: float = 150.0, start_deg: float = 0.0,

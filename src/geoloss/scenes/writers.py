@@ -1,5 +1,7 @@
 """Writers: 7Scenes frames (via :mod:`geoloss.datasets`), MP4 video, PLY meshes, LiDAR scans.
 
+* :class:`PngSink` — a picklable frame sink writing ``folder/frame-XXXXXX.png`` (the frames of a
+  capture, :mod:`geoloss.scenes.capture`).
 * :class:`SevenScenesSink` — a picklable frame sink for :func:`~geoloss.scenes.render.render_frames`,
   so PNG encoding runs inside the render workers; files follow ``geoloss.datasets``' layout.
 * :func:`write_video` — H.264 MP4 through PyAV (``libx264``, one thread: the same frames give
@@ -18,10 +20,27 @@ from pathlib import Path
 import numpy as np
 
 from geoloss.cache import atomic_write_bytes
+from geoloss.datasets import write_7scenes_frame
 from geoloss.scenes.mesh import Scene
-from geoloss.scenes.render import Frame
+from geoloss.scenes.render import Frame, import_open3d
 
-__all__ = ["SevenScenesSink", "lidar_scan", "write_mesh_ply", "write_points_ply", "write_video"]
+__all__ = ["PngSink", "SevenScenesSink", "lidar_scan", "write_mesh_ply", "write_points_ply", "write_video"]
+
+
+@dataclass(frozen=True)
+class PngSink:
+    """Writes each frame's RGB to ``folder/frame-XXXXXX.png`` (``XXXXXX``: its index); returns
+    the file name."""
+
+    folder: str
+
+    def __call__(self, frame: Frame) -> str:
+        from PIL import Image
+
+        name = f"frame-{frame.index:06d}.png"
+        # zlib level 1: a quarter of the default's time (which is longer than the rendering)
+        Image.fromarray(frame.rgb).save(Path(self.folder) / name, compress_level=1)
+        return name
 
 
 @dataclass(frozen=True)
@@ -38,8 +57,6 @@ class SevenScenesSink:
     depth: bool = True
 
     def __call__(self, frame: Frame) -> tuple[int, int, int]:
-        from geoloss.datasets import write_7scenes_frame
-
         start, seq = max((s for s in self.starts if s[0] <= frame.index), key=lambda s: s[0])
         number = frame.index - start
         write_7scenes_frame(self.root, seq, number, frame.rgb, frame.p, frame.q,
@@ -125,8 +142,6 @@ def lidar_scan(scene: Scene, stations: np.ndarray, rng: np.random.Generator,
     ``r + N(0, range_noise_m)`` along its ray, up to ``max_range_m``. Colours are the hit
     triangles' mean texture colours (a scanner's intensity/RGB channel, coarsely).
     """
-    from geoloss.scenes.render import import_open3d
-
     o3d = import_open3d()
     rc = o3d.t.geometry.RaycastingScene()
     rc.add_triangles(o3d.core.Tensor(scene.vertices.astype(np.float32)),

@@ -1,11 +1,10 @@
-"""What the scenes notebook shows, one call per result: sample frames, hard cases, camera paths,
-SIFT keypoints and the SfM check (rich vs plain lab), the last one cached.
+"""The scenes chapter, one call per result: sample frames, hard cases, camera paths, SIFT
+keypoints and the SfM check (rich vs plain lab), the last one cached.
 
-Every function renders straight from the scene engine (no 7Scenes folders), so the notebook needs
-no rendered dataset; :func:`sfm_check` renders a survey with
-:func:`~geoloss.scenes.suite.render_sequence` and runs :func:`geoloss.photogrammetry.run_sfm` on
-it, cached under the step ``scene_sfm`` (key: scene, frames, image width, seed, and the bytes of
-the images and of the photogrammetry code).
+Everything renders straight from the scene engine (no 7Scenes folders); :func:`sfm_check`
+renders a survey capture (:func:`~geoloss.scenes.capture.render_capture`) and runs
+:func:`geoloss.photogrammetry.run_sfm` on it, cached under the step ``scene_sfm`` (key: scene,
+frames, image width, seed, the SfM options and the bytes of the images).
 """
 
 from __future__ import annotations
@@ -13,40 +12,28 @@ from __future__ import annotations
 import json
 import time
 import warnings
+from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
+import pandas as pd
 
-from geoloss.scenes.cameras import Camera
+from geoloss import photogrammetry
+from geoloss.cache import cached_dir
+from geoloss.datasets import table_from_poses
+from geoloss.geometry import look_at, yaw_pitch_quat
+from geoloss.photogrammetry import sift_keypoints
+from geoloss.profiles import get_profile
+from geoloss.scenes import build_scene
+from geoloss.scenes.cameras import Camera, get_camera
+from geoloss.scenes.capture import capture_camera, render_capture
 from geoloss.scenes.mesh import Scene
 from geoloss.scenes.render import Renderer, RenderOptions
-from geoloss.scenes.suite import (
-    SCENES,
-    SCENES_VERSION,
-    build_scene,
-    camera_for,
-    plan_sequences,
-    render_sequence,
-    suite_table,
-)
-from geoloss.scenes.trajectories import look_at, turtlebot_spin
+from geoloss.scenes.suite import SCENES, SCENES_VERSION, camera_for, plan_sequences, suite_table
+from geoloss.scenes.trajectories import turtlebot_spin
 
-if TYPE_CHECKING:
-    import pandas as pd
-
-__all__ = [
-    "SFM_SCENES",
-    "camera_path_table",
-    "floor_plan",
-    "hard_frames",
-    "sample_frames",
-    "sfm_check",
-    "sfm_summary",
-    "sift_keypoints",
-    "sift_samples",
-    "suite_overview",
-]
+__all__ = ["SFM_SCENES", "build_scene", "camera_path_table", "hard_frames", "sample_frames",
+           "sfm_check", "sfm_summary", "sift_samples", "suite_overview"]
 
 #: the SfM check's pair: the thesis' lab before and after adding posters (Exp 0.3 vs 1.1)
 SFM_SCENES = ("uwa_lab_rich", "uwa_lab_plain")
@@ -68,8 +55,6 @@ def _median_depth(renderer: Renderer, job: tuple) -> float:
 def suite_overview(profile: str = "smoke", scenes: list[str] | None = None) -> pd.DataFrame:
     """The suite table (:func:`~geoloss.scenes.suite.suite_table`) as a DataFrame: family,
     extents (m), camera, the thesis' train/test counts and those rendered at ``profile``."""
-    import pandas as pd
-
     rows = [r for r in suite_table(profile) if scenes is None or r["scene"] in scenes]
     return pd.DataFrame(rows).set_index("scene")
 
@@ -105,10 +90,6 @@ def hard_frames(profile: str = "smoke", seed: int = 0) -> tuple[list[np.ndarray]
     * texture-less walls — the plain lab (``uwa_lab_plain``) and the rich one, same pose;
     * the symmetric hallway of ``westwing``, seen from both ends.
     """
-    from geoloss.scenes.cameras import get_camera
-    from geoloss.scenes.suite import PROFILES
-    from geoloss.scenes.trajectories import yaw_pitch_quat
-
     images: list[np.ndarray] = []
     titles: list[str] = []
 
@@ -135,7 +116,7 @@ def hard_frames(profile: str = "smoke", seed: int = 0) -> tuple[list[np.ndarray]
     images.append(_render_one(scene, cam, p, look_at(p, np.array([hi[0] + 1.0, 0.5, zc]))))
     titles.append("uni_office: rows of identical desks")
     # the TurtleBot's camera turning on the spot
-    tb = get_camera("kinect_turtlebot").scaled(PROFILES[profile].image_scale["kinect_turtlebot"])
+    tb = get_camera("kinect_turtlebot").scaled(get_profile(profile).image_scale["kinect_turtlebot"])
     spin = turtlebot_spin((lo[0] + 0.3, lo[2]), 120, turns=1.0, start_yaw=np.pi / 4 - 0.3)  # 3°/frame, 30 fps
     j = spin.jobs()[5]
     images.append(_render_one(scene, tb, *j[1:3], j[0], *j[3:]))
@@ -166,10 +147,6 @@ def camera_path_table(name: str, profile: str = "smoke", seed: int = 0,
     """The planned camera paths of a suite scene at ``profile`` as a pose table (the columns
     of :func:`geoloss.datasets.table_from_poses`: ``sequence``, ``split``, ``px..qz``; image
     names are placeholders) — what :func:`~geoloss.scenes.suite.render_scene` would render."""
-    import pandas as pd
-
-    from geoloss.datasets import table_from_poses
-
     parts = []
     for item in plan_sequences(name, profile, seed, scene):
         traj = item["trajectory"]
@@ -179,62 +156,10 @@ def camera_path_table(name: str, profile: str = "smoke", seed: int = 0,
     return pd.concat(parts, ignore_index=True)
 
 
-def floor_plan(scene: Scene, height: float = 1.0) -> np.ndarray:
-    """The scene cut by the horizontal plane ``y = height`` (m): (M, 2, 2) segments in x–z,
-    walls and everything taller than ``height``."""
-    v = scene.vertices.astype(np.float64)[scene.triangles]  # (F, 3, 3)
-    y = v[:, :, 1] - height
-    segs = []
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        ya, yb = y[:, a], y[:, b]
-        cross = (ya * yb < 0)
-        t = np.where(cross, ya / np.where(cross, ya - yb, 1.0), 0.0)
-        pts = v[:, a, :] + t[:, None] * (v[:, b, :] - v[:, a, :])
-        segs.append((cross, pts[:, [0, 2]]))
-    # a triangle crossing the plane crosses it on exactly two edges
-    masks = np.stack([s[0] for s in segs], 1)
-    pts = np.stack([s[1] for s in segs], 1)  # (F, 3, 2)
-    keep = masks.sum(1) == 2
-    out = [pts[f][masks[f]] for f in np.flatnonzero(keep)]
-    return np.array(out, dtype=np.float64).reshape(-1, 2, 2)
-
-
-def _sift_extractor(max_features: int):
-    import pycolmap
-
-    opts = pycolmap.FeatureExtractionOptions()
-    opts.num_threads = 1
-    opts.sift.max_num_features = int(max_features)
-    return pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
-
-
-def sift_keypoints(image: np.ndarray, max_features: int = 4096) -> np.ndarray:
-    """COLMAP's SIFT keypoints of an RGB (or grey) uint8 image: (N, 4) float32 ``x, y`` (pixels,
-    COLMAP's convention: the top-left pixel's centre is at 0.5), ``scale`` (pixels) and
-    ``orientation`` (radians) — the settings :func:`geoloss.photogrammetry.run_sfm` extracts with."""
-    img = np.asarray(image)
-    if img.ndim == 3:  # COLMAP's own conversion: ITU-R BT.601 luma
-        img = np.rint(img[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    import pycolmap
-
-    level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 1  # no INFO lines ("Creating SIFT CPU feature extractor")
-    try:
-        keypoints, _ = _sift_extractor(max_features).extract_from_uint8_array(np.ascontiguousarray(img))
-    finally:
-        pycolmap.logging.minloglevel = level
-    out = np.array([(k.x, k.y, k.compute_scale(), k.compute_orientation()) for k in keypoints],
-                   dtype=np.float32)
-    return out.reshape(-1, 4)
-
-
 def sift_samples(profile: str = "smoke", seed: int = 0, width: int | None = None) -> list[dict]:
     """SIFT on the same view of the plain and the rich lab (the thesis' ``tab:siftsamples``):
     ``[{scene, image, keypoints, count}]``. ``width``: image width in pixels (default: the
     profile's DSLR resolution)."""
-    from geoloss.scenes.cameras import get_camera
-
     out = []
     for name in ("uwa_lab_plain", "uwa_lab_rich"):
         scene = build_scene(name, seed)
@@ -250,36 +175,28 @@ def sift_samples(profile: str = "smoke", seed: int = 0, width: int | None = None
 
 def _sfm_dir(name: str, frames: int, width: int, seed: int, workers: int | None) -> Path:
     """Render the survey and run SfM on it, through the step cache; returns the folder."""
-    from geoloss import photogrammetry
-    from geoloss.cache import cached_dir
-    from geoloss.scenes.cameras import get_camera
-
     cam0 = get_camera(SCENES[name].camera)
     scale = width / cam0.width
     t0 = time.perf_counter()
-    seq = render_sequence(name, frames, "survey", seed=seed, camera_scale=scale, workers=workers)
+    images = render_capture(name, 1, frames, "survey", camera_scale=scale, seed=seed, workers=workers)
     render_s = time.perf_counter() - t0
+    options = photogrammetry.SfmOptions(matcher="exhaustive", camera=capture_camera(images).colmap_params())
     config = {"scene": name, "frames": int(frames), "width": int(width), "seed": int(seed),
-              "matcher": "exhaustive", "version": SCENES_VERSION}
+              "options": asdict(options), "version": SCENES_VERSION}
 
     def build(folder: Path) -> None:
-        import inspect
-
         t = time.perf_counter()
-        kwargs = {"camera": cam0.scaled(scale).colmap_params(), "matcher": "exhaustive"}
-        if "on_failure" in inspect.signature(photogrammetry.run_sfm).parameters:
-            kwargs["on_failure"] = "record"  # a plain room may give no model: that is a result
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "fewer than 80 % registered"
-            stats = photogrammetry.run_sfm(seq / "images", folder / "sfm", **kwargs)
+            # a plain room may give no model: that is a result, recorded
+            stats = photogrammetry.run_sfm(images, folder / "sfm", options=options, on_failure="record")
         info = {"scene": name, "frames": frames, "width": width, "seed": seed, **stats.as_dict(),
                 "n_keypoints": int(stats.n_keypoints), "sfm_s": time.perf_counter() - t,
                 "render_s": render_s}
         (folder / "sfm_check.json").write_text(json.dumps(info, indent=1, default=str))
         (folder / "sfm" / "database.db").unlink(missing_ok=True)  # large; the counts are kept
 
-    return cached_dir("scene_sfm", config, build, inputs=[seq / "images", photogrammetry.__file__],
-                      name=f"{name}-{frames}-{width}")
+    return cached_dir("scene_sfm", config, build, inputs=[images], name=f"{name}-{frames}-{width}")
 
 
 def sfm_check(frames: int = 150, width: int = 480, seed: int = 0, scenes: tuple[str, ...] = SFM_SCENES,
@@ -290,8 +207,6 @@ def sfm_check(frames: int = 150, width: int = 480, seed: int = 0, scenes: tuple[
 
     Cached: a second call with the same arguments reads the stored result.
     """
-    import pandas as pd
-
     rows = []
     for name in scenes:
         folder = _sfm_dir(name, frames, width, seed, workers)

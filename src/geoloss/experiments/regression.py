@@ -1,4 +1,4 @@
-"""Experiment runners behind the chapters: many training runs, cached, and their statistics.
+"""Chapters 2.1 and 2.2: many training runs of the loss formulations, cached, and their tables.
 
 A *run* trains PoseNet-style heads (the CPU regime, :func:`geoloss.features.train_heads`) with
 one loss configuration and one seed, then evaluates on the test split. Each run is a step of the
@@ -6,15 +6,11 @@ cache (``"loss-runs"``) keyed by the dataset's images, the loss, the seed and th
 settings, so a chapter re-executed after a prose change trains nothing, and a changed cell of a
 grid trains only that cell. A cached run keeps its per-frame test errors, its training log and
 its summary; the checkpoint (~80 MB of weights and Adam state) is not kept.
-
-The thesis reports single runs; here every cell has several seeds and the chapters report the
-mean with a 95 % t-interval, and paired differences across seeds (:func:`paired_comparison`).
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -23,10 +19,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from geoloss.cache import cached_dir
-from geoloss.losses import BETA, OMEGA
+from geoloss import datasets, evaluate, features, losses
+from geoloss.cache import cached_dir, stat_fingerprint
+from geoloss.experiments.stats import aggregate
+from geoloss.losses import BETA, OMEGA, formulation_table
+from geoloss.train import TrainConfig
 
-METRICS = ("median_position_m", "median_rotation_deg")
+__all__ = ["HeadsSettings", "RunSpec", "compare_option", "formulation_table", "hyperparameter_grid", "iterations",
+           "mean_pose_baseline", "pooled_errors", "run_errors", "run_heads", "run_study", "with_thesis"]
 
 
 @dataclass(frozen=True)
@@ -62,24 +62,18 @@ class RunSpec:
 
 
 def _table(dataset: str | Path) -> pd.DataFrame:
-    from geoloss import datasets
-
     return datasets.read_dataset(dataset)
 
 
 def _images_fingerprint(table: pd.DataFrame) -> list:
-    rows = []
-    for path, split in zip(table["image"], table["split"], strict=True):
-        stat = Path(path).stat()
-        rows.append([str(path), split, stat.st_size, int(stat.st_mtime_ns)])
-    return rows
+    """Each image's ``[path, split, size, mtime]`` (a re-split dataset is a new one)."""
+    return [[path, split, size, mtime] for (path, size, mtime), split in
+            zip(stat_fingerprint(table["image"]), table["split"], strict=True)]
 
 
 def iterations(spec: RunSpec, settings: HeadsSettings) -> int:
     """Steps of a run: ``settings.iterations`` scaled like the thesis' (ID 6* trains 45 000
     instead of 30 000 iterations, so 1.5× as long)."""
-    from geoloss import losses
-
     return round(settings.iterations * losses.IDS[spec.loss_id].iterations / 30_000)
 
 
@@ -98,18 +92,13 @@ def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = Head
     def build(folder: Path) -> None:
         import torch
 
-        from geoloss import evaluate, features
-        from geoloss.train import TrainConfig
-
         train_config = TrainConfig(
             loss_id=spec.loss_id, loss_options=dict(spec.options), iterations=iterations(spec, settings),
             batch_size=settings.batch_size, lr=settings.lr, seed=spec.seed,
             checkpoint_every=iterations(spec, settings), device="cpu")
         if settings.regime == "finetune":
-            from geoloss.training_cli import train_finetune
-
             train_config = replace(train_config, device="auto")
-            checkpoint = train_finetune(settings.backbone, table, None, train_config, folder,
+            checkpoint = features.train_finetune(settings.backbone, table, None, train_config, folder,
                                         short_side=settings.short_side, crop=settings.crop,
                                         progress=progress)
             model, _ = features.load_run(checkpoint)
@@ -175,79 +164,8 @@ def pooled_errors(results: pd.DataFrame, by: str | list[str]) -> dict[str, pd.Da
     return out
 
 
-def t_interval(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float]:
-    """Mean and the half-width of its ``confidence`` Student-t interval (NaN for n < 2)."""
-    from scipy import stats
-
-    x = np.asarray(list(values), dtype=float)
-    x = x[np.isfinite(x)]
-    if len(x) < 2:
-        return (float(x.mean()) if len(x) else math.nan), math.nan
-    half = stats.t.ppf(0.5 + confidence / 2, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
-    return float(x.mean()), float(half)
-
-
-def aggregate(results: pd.DataFrame, by: str | list[str],
-              metrics: Iterable[str] = METRICS) -> pd.DataFrame:
-    """Mean ± 95 % interval over seeds of each metric, per group: columns ``<metric>_mean``,
-    ``<metric>_ci95`` (half-width), and ``n_seeds``."""
-    rows = []
-    for key, group in results.groupby(by, sort=False, dropna=False):
-        row = dict(zip([by] if isinstance(by, str) else by, np.atleast_1d(key), strict=True))
-        for metric in metrics:
-            row[f"{metric}_mean"], row[f"{metric}_ci95"] = t_interval(group[metric])
-        row["n_seeds"] = len(group)
-        rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def paired_comparison(results: pd.DataFrame, a: str, b: str, key: str = "loss_id",
-                      metrics: Iterable[str] = METRICS) -> pd.DataFrame:
-    """Run ``a`` minus run ``b`` of the same seed, per metric: mean difference, its 95 % interval,
-    the paired t-test's p-value and how many seeds ``a`` won (smaller error)."""
-    from scipy import stats
-
-    left = results[results[key] == a].set_index("seed")
-    right = results[results[key] == b].set_index("seed")
-    seeds = left.index.intersection(right.index)
-    rows = []
-    for metric in metrics:
-        diff = (left.loc[seeds, metric] - right.loc[seeds, metric]).to_numpy(float)
-        mean, half = t_interval(diff)
-        p = float(stats.ttest_rel(left.loc[seeds, metric], right.loc[seeds, metric]).pvalue) \
-            if len(seeds) > 1 else math.nan
-        rows.append({"metric": metric, "a": a, "b": b, "n_seeds": len(seeds),
-                     "mean_difference": mean, "ci95": half, "p_value": p,
-                     "a_wins": int(np.sum(diff < 0))})
-    return pd.DataFrame(rows)
-
-
-def verdict(comparison: pd.DataFrame) -> str:
-    """One plain sentence per metric on whether ``a`` beats ``b`` (the interval excludes 0)."""
-    sentences = []
-    for row in comparison.itertuples(index=False):
-        unit = "m" if row.metric.endswith("_m") else "°"
-        what = "position" if "position" in row.metric else "rotation"
-        lo, hi = row.mean_difference - row.ci95, row.mean_difference + row.ci95
-        if not math.isfinite(row.ci95):
-            judgement = "cannot be judged (fewer than two paired seeds)"
-        elif hi < 0:
-            judgement = f"ID {row.a} is better"
-        elif lo > 0:
-            judgement = f"ID {row.a} is worse"
-        else:
-            judgement = "no significant difference"
-        sentences.append(
-            f"**Median {what} error**, ID {row.a} − ID {row.b}: {row.mean_difference:+.3g} {unit} "
-            f"(95 % CI {lo:+.3g} … {hi:+.3g}; {row.a_wins} of {row.n_seeds} seeds won by "
-            f"ID {row.a}): **{judgement}**.")
-    return "\n\n".join(sentences)
-
-
 def with_thesis(aggregated: pd.DataFrame) -> pd.DataFrame:
     """Put the thesis' Chess medians (``tab:lossforms``) beside aggregated results per loss ID."""
-    from geoloss import losses
-
     out = aggregated.copy()
     out.insert(1, "thesis_position_m", out["loss_id"].map(lambda i: losses.IDS[i].chess_median_m))
     out.insert(2, "thesis_rotation_deg",
@@ -294,45 +212,10 @@ def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1
     return specs
 
 
-def resolve_dataset(scene: str, profile: str, seed: int = 0,
-                    frame_scale: float | None = None) -> Path:
-    """A chapter's ``scene`` parameter as a dataset folder: a suite scene is rendered at
-    ``profile`` (cached; ``frame_scale`` overrides the profile's share of the thesis' image
-    counts); anything else is a path, relative ones under the data root."""
-    from geoloss.errors import DataError
-    from geoloss.paths import data_root
-    from geoloss.scenes import suite
-
-    if scene in suite.SCENES:
-        return suite.render_scene(scene, profile, seed, frame_scale=frame_scale)
-    path = Path(scene).expanduser()
-    path = path if path.is_absolute() else data_root() / path
-    if not path.exists():
-        raise DataError(f"no such scene or dataset folder (fetch it with `geoloss datasets "
-                        f"fetch`, or render a suite scene: {', '.join(sorted(suite.SCENES))})",
-                        path=path)
-    return path
-
-
-def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0,
-                 progress: bool = True) -> dict[str, Path]:
-    """Render the synthetic suite (or ``names`` of it) at ``profile`` through the step cache;
-    returns ``{"synthetic/<name>": folder}`` (what :func:`geoloss.tables.dataset_sizes` takes)."""
-    from tqdm.auto import tqdm
-
-    from geoloss.scenes import suite
-
-    names = list(names) if names is not None else list(suite.SCENES)
-    return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
-            for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}
-
-
 def mean_pose_baseline(dataset: str | Path) -> pd.Series:
     """What a network that learned nothing would score: every test frame predicted as the mean
     training pose (mean position; the quaternion of the largest eigenvector of Σ q qᵀ, the
     chordal mean). Same statistics as :func:`geoloss.evaluate.summary`."""
-    from geoloss import datasets, evaluate
-
     table = _table(dataset)
     p, q = datasets.poses_of(table)
     train = (table["split"] == "train").to_numpy()

@@ -1,0 +1,268 @@
+"""Pose datasets for torch: decoded frames cached once, PoseNet preprocessing, seeded crops.
+
+* :func:`decoded_frames` — a cached step: every image of a table decoded, resized (shorter side
+  ``short_side``, bilinear) and stored as one N×H×W×3 uint8 ``.npy`` (atomically), keyed by the
+  images' paths, sizes, modification times and ``short_side``; returns its path.
+* :func:`mean_image` — the mean image (3×H×W, float32, 0..255) of some rows of such a file, cached
+  beside it.
+* :class:`PoseDataset` — a map-style dataset over such a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from geoloss.cache import atomic_write_bytes, stat_fingerprint, step_key
+from geoloss.datasets.table import TABLE_COLUMNS, poses_of
+from geoloss.errors import DataError
+from geoloss.paths import cache_root
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["PoseDataset", "decoded_frames", "mean_image"]
+
+_FRAMES_CACHE_VERSION = 1
+_CROP_STREAM = 1  # offset of the crop generator in the seed sequence
+
+
+def _resized_size(width: int, height: int, short_side: int) -> tuple[int, int]:
+    """(width, height) with the shorter side scaled to ``short_side``, aspect kept (rounded)."""
+    if width <= height:
+        return short_side, max(1, round(height * short_side / width))
+    return max(1, round(width * short_side / height)), short_side
+
+
+def decoded_frames(images: Iterable[str | Path], short_side: int, cache_dir: str | Path | None = None,
+                   progress: bool = False) -> Path:
+    """The images decoded and resized to ``short_side`` as one ``.npy`` (see the module
+    docstring); built once, then returned as it is. A missing or corrupt image, or images of
+    different sizes, is a DataError naming it."""
+    images = [str(x) for x in images]
+    key = step_key("frames", {"version": _FRAMES_CACHE_VERSION, "short_side": int(short_side),
+                              "images": stat_fingerprint(images)})
+    path = (Path(cache_dir) if cache_dir is not None else cache_root() / "frames") / f"frames-{key}.npy"
+    if not path.is_file():
+        _build_frames(images, int(short_side), path, progress)
+    return path
+
+
+def mean_image(frames: str | Path, rows: np.ndarray) -> np.ndarray:
+    """Mean (3×H×W float32, 0..255) of the frames ``rows`` of a :func:`decoded_frames` file,
+    cached beside it (``mean-<frames key>-<rows hash>.npy``)."""
+    frames = Path(frames)
+    rows = np.asarray(rows, dtype=np.int64)
+    digest = hashlib.sha256(rows.tobytes()).hexdigest()[:12]
+    path = frames.with_name(f"mean-{frames.stem.removeprefix('frames-')}-{digest}.npy")
+    if path.is_file():
+        return np.load(path)
+    data = np.load(frames, mmap_mode="r")
+    total = np.zeros(data.shape[1:], dtype=np.float64)
+    for start in range(0, len(rows), 64):
+        total += data[rows[start:start + 64]].sum(axis=0, dtype=np.float64)
+    m = (total / len(rows)).transpose(2, 0, 1).astype(np.float32)
+    buf = io.BytesIO()
+    np.save(buf, m)
+    atomic_write_bytes(path, buf.getvalue())
+    return m
+
+
+def _build_frames(images: Sequence[str], short_side: int, final: Path, progress: bool) -> None:
+    """Decode, resize and store ``images`` as one N×H×W×3 uint8 ``.npy``, atomically."""
+    from PIL import Image
+    from tqdm import tqdm
+
+    final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp", dir=final.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    out = None
+    try:
+        size: tuple[int, int] | None = None
+        first = ""
+        for i, img in enumerate(tqdm(images, desc="decoding frames", disable=not progress,
+                                     unit="img")):
+            try:
+                with Image.open(img) as im:
+                    rgb = im.convert("RGB")
+            except (OSError, ValueError, SyntaxError) as err:
+                msg = " ".join(f"corrupt or unreadable image ({type(err).__name__}: {err})".split())
+                raise DataError(msg, path=img) from None
+            w, h = _resized_size(*rgb.size, short_side)
+            if size is None:
+                size, first = (w, h), img
+                out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
+                                                shape=(len(images), h, w, 3))
+            elif (w, h) != size:
+                raise DataError(f"image is {rgb.size[0]}x{rgb.size[1]}, unlike {first}; all "
+                                "images of a dataset must have the same size", path=img)
+            assert out is not None
+            out[i] = np.asarray(rgb.resize((w, h), Image.Resampling.BILINEAR))
+        assert out is not None
+        out.flush()
+        del out
+        out = None
+        os.replace(tmp, final)
+    except BaseException:
+        del out
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+class PoseDataset:
+    """Map-style torch dataset with PoseNet preprocessing; item ``i`` is ``(image, p, q)``.
+
+    * ``image``: float32 tensor 3×crop×crop, ``(x - mean) * scale`` with ``x`` in 0..255 RGB
+      resized so that its shorter side is ``short_side`` (bilinear), then a random crop when
+      ``train`` (offsets drawn per epoch, see :meth:`set_epoch`) or the centre crop otherwise;
+    * ``p``: float32 (3,) camera centre in metres; ``q``: float32 (4,) c2w quaternion (w, x, y, z).
+
+    Rows: those of ``table`` whose split is ``split`` (default ``"train"`` if ``train`` else
+    ``"test"``; ``"all"`` keeps every row). ``mean``: ``"dataset"`` = the mean image (3×H×W,
+    float) of the table's training rows after resizing, cached; an array of shape (3,), (3,1,1)
+    or (3,H,W) in 0..255 units; or ``None``.
+
+    The decoded, resized frames of *all* rows of ``table`` are one N×H×W×3 uint8 ``.npy``
+    (``frames``, the output of the cached step :func:`decoded_frames`), so a train and a test
+    dataset of the same table share it and later runs decode no PNG; :meth:`from_table` runs
+    that step (and :func:`mean_image`) and builds the dataset. It is duck-typed
+    (``__len__``/``__getitem__``), so that importing this module does not import torch; it works
+    with :class:`torch.utils.data.DataLoader`.
+    """
+
+    def __init__(
+        self,
+        table: pd.DataFrame,
+        frames: str | Path,
+        train: bool,
+        crop: int = 224,
+        mean_3HW: np.ndarray | None = None,
+        seed: int = 0,
+        *,
+        split: str | None = None,
+        scale: float = 1.0,
+    ):
+        missing = [c for c in TABLE_COLUMNS if c not in table.columns]
+        if missing:
+            raise ValueError(f"table lacks columns {missing}")
+        if len(table) == 0:
+            raise ValueError("empty table")
+        self.train = bool(train)
+        self.crop = int(crop)
+        self.seed = int(seed)
+        self.scale = float(scale)
+        self.split = split or ("train" if self.train else "test")
+        splits = table["split"].to_numpy()
+        self.rows = (np.arange(len(table)) if self.split == "all"
+                     else np.flatnonzero(splits == self.split))
+        if not len(self.rows):
+            raise ValueError(f"the table has no {self.split!r} rows")
+        p, q = poses_of(table)
+        self.p_N3 = p[self.rows].astype(np.float32)
+        self.q_N4 = q[self.rows].astype(np.float32)
+        self.cache_path = Path(frames)
+        self._frames: np.ndarray | None = None
+        n, self.height, self.width, _ = self._array().shape
+        if n != len(table):
+            raise ValueError(f"{self.cache_path} holds {n} frames, the table {len(table)} rows")
+        self.short_side = min(self.height, self.width)
+        if self.crop > min(self.height, self.width):
+            raise ValueError(f"crop {self.crop} exceeds the resized image {self.width}x{self.height}")
+        self.mean_3HW = None if mean_3HW is None else self._check_mean(mean_3HW)
+        self.set_epoch(0)
+
+    @classmethod
+    def from_table(
+        cls,
+        table: pd.DataFrame,
+        train: bool,
+        short_side: int = 256,
+        crop: int = 224,
+        mean: str | np.ndarray | None = "dataset",
+        cache_dir: str | Path | None = None,
+        seed: int = 0,
+        *,
+        split: str | None = None,
+        scale: float = 1.0,
+        progress: bool = False,
+    ) -> PoseDataset:
+        """Decode the frames (:func:`decoded_frames`, cached under ``cache_dir``, default
+        ``cache_root()/frames``), take the mean image (``mean="dataset"``: :func:`mean_image` of
+        the training rows; an array of shape (3,), (3,1,1) or (3,H,W) in 0..255 units; or
+        ``None``) and build the dataset."""
+        if len(table) == 0:
+            raise ValueError("empty table")
+        frames = decoded_frames(table["image"], short_side, cache_dir, progress)
+        if isinstance(mean, str):
+            if mean != "dataset":
+                raise ValueError(f"mean must be 'dataset', an array or None, got {mean!r}")
+            train_rows = np.flatnonzero(table["split"].to_numpy() == "train")
+            if not len(train_rows):
+                raise ValueError("mean='dataset' needs training rows in the table")
+            mean = mean_image(frames, train_rows)
+        return cls(table, frames, train, crop, None if mean is None else np.asarray(mean), seed,
+                   split=split, scale=scale)
+
+    def _check_mean(self, mean: np.ndarray) -> np.ndarray:
+        m = np.asarray(mean, dtype=np.float32)
+        if m.shape == (3,):
+            m = m.reshape(3, 1, 1)
+        if m.shape not in ((3, 1, 1), (3, self.height, self.width)):
+            raise ValueError(f"mean must have shape (3,), (3,1,1) or (3,{self.height},"
+                             f"{self.width}), got {m.shape}")
+        return np.broadcast_to(m, (3, self.height, self.width)).copy()
+
+    def _array(self) -> np.ndarray:
+        if self._frames is None:
+            self._frames = np.load(self.cache_path, mmap_mode="r")
+        return self._frames
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_frames"] = None  # each DataLoader worker maps the file itself
+        return state
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw this epoch's crop offsets from ``Generator(SeedSequence([seed, 1, epoch]))``.
+
+        Crops depend only on ``(seed, epoch, index)``, not on the order items are read in.
+        """
+        self.epoch = int(epoch)
+        n = len(self.rows)
+        if self.train:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, _CROP_STREAM,
+                                                                self.epoch]))
+            y0 = rng.integers(0, self.height - self.crop + 1, size=n)
+            x0 = rng.integers(0, self.width - self.crop + 1, size=n)
+        else:
+            y0 = np.full(n, (self.height - self.crop) // 2)
+            x0 = np.full(n, (self.width - self.crop) // 2)
+        self.offsets_N2 = np.stack([y0, x0], axis=1)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> tuple[Any, Any, Any]:
+        import torch
+
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        i = int(i) % len(self)
+        y0, x0 = (int(v) for v in self.offsets_N2[i])
+        c = self.crop
+        img_HW3 = self._array()[self.rows[i], y0:y0 + c, x0:x0 + c]
+        img_3HW = np.asarray(img_HW3, dtype=np.float32).transpose(2, 0, 1)
+        if self.mean_3HW is not None:
+            img_3HW = img_3HW - self.mean_3HW[:, y0:y0 + c, x0:x0 + c]
+        if self.scale != 1.0:
+            img_3HW = img_3HW * np.float32(self.scale)
+        return (torch.from_numpy(np.ascontiguousarray(img_3HW, dtype=np.float32)),
+                torch.from_numpy(self.p_N3[i].copy()), torch.from_numpy(self.q_N4[i].copy()))

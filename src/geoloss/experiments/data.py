@@ -1,0 +1,48 @@
+"""The datasets chapter, and how every chapter turns its ``scene`` parameter into a dataset."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import pandas as pd
+
+from geoloss import datasets
+from geoloss.errors import DataError
+from geoloss.paths import data_root
+from geoloss.scenes import suite
+
+__all__ = ["data_root", "present_datasets", "render_suite", "resolve_dataset"]
+
+
+def present_datasets(root: str | Path | None = None) -> pd.DataFrame:
+    """The dataset folders under the data root (``$GEOLOSS_DATA`` or ``<checkout>/data``):
+    :func:`geoloss.datasets.discover`."""
+    return datasets.discover(root if root is not None else data_root())
+
+
+def resolve_dataset(scene: str, profile: str, seed: int = 0,
+                    frame_scale: float | None = None) -> Path:
+    """A chapter's ``scene`` parameter as a dataset folder: a suite scene is rendered at
+    ``profile`` (cached; ``frame_scale`` overrides the profile's share of the thesis' image
+    counts); anything else is a path, relative ones under the data root."""
+    if scene in suite.SCENES:
+        return suite.render_scene(scene, profile, seed, frame_scale=frame_scale)
+    path = Path(scene).expanduser()
+    path = path if path.is_absolute() else data_root() / path
+    if not path.exists():
+        raise DataError(f"no such scene or dataset folder (fetch it with `geoloss datasets "
+                        f"fetch`, or render a suite scene: {', '.join(sorted(suite.SCENES))})",
+                        path=path)
+    return path
+
+
+def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0,
+                 progress: bool = True) -> dict[str, Path]:
+    """Render the synthetic suite (or ``names`` of it) at ``profile`` through the step cache;
+    returns ``{"synthetic/<name>": folder}`` (what :func:`geoloss.tables.dataset_sizes` takes)."""
+    from tqdm.auto import tqdm
+
+    names = list(names) if names is not None else list(suite.SCENES)
+    return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
+            for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}

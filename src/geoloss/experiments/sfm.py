@@ -1,0 +1,289 @@
+"""Chapters 0.2, 0.3 and 1.1: photogrammetry experiments on rendered captures of the suite.
+
+Each experiment renders a capture (:func:`~geoloss.scenes.capture.render_capture`), reconstructs
+it (:func:`~geoloss.photogrammetry.reconstruct`, cached; a failed reconstruction is a result, not
+an error) and measures the SfM labels against the renderer's exact poses. The chapters' tables
+put our statistics beside the thesis' ``tab:sfmresults`` and ``tab:featurerichcomp``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from geoloss import datasets, photogrammetry, thesis
+from geoloss.errors import SfmError
+from geoloss.experiments import regression
+from geoloss.experiments.stats import aggregate
+from geoloss.geometry import Sim3
+from geoloss.photogrammetry import (
+    CONFS,
+    MATCHERS,
+    SfmOptions,
+    SfmStats,
+    StructureLocalizer,
+    accuracy_summary,
+    align_to_ground_truth,
+    dense_reconstruction,
+    export_7scenes,
+    export_point_cloud,
+    image_names,
+    label_accuracy,
+    load_model,
+    reconstruct,
+    sequence_of,
+)
+from geoloss.scenes.capture import capture_camera, merge_captures, read_ground_truth, render_capture
+
+__all__ = ["BUILDING_ROWS", "Experiment", "building_experiments", "experiments_table",
+           "feature_rich_comparison", "localizer_summary", "options", "photos_experiment",
+           "point_cloud", "run_experiment", "sfm_results_table", "timing_study", "training_set",
+           "video_experiment"]
+
+
+def options(preset: str = "small-frames", **overrides: Any) -> SfmOptions:
+    """The SfM settings of a chapter: the named preset (:data:`geoloss.photogrammetry.CONFS`;
+    the chapters render frames of a few hundred pixels, hence ``small-frames``) with the
+    notebook's parameters as overrides."""
+    return photogrammetry.preset(preset, **overrides)
+
+
+@dataclass
+class Experiment:
+    """One SfM experiment on a synthetic capture: its folders, statistics and label accuracy."""
+
+    images: Path
+    sfm_dir: Path
+    stats: SfmStats
+    accuracy: dict[str, float] | None
+    sim: Sim3 | None
+
+    @property
+    def ok(self) -> bool:
+        return self.stats.n_models > 0
+
+    def row(self) -> dict[str, Any]:
+        """Statistics and label accuracy as one flat dict (a table row)."""
+        d = {k: v for k, v in self.stats.as_dict().items() if k not in ("registered_per_sequence", "seconds")}
+        d["seconds"] = sum(self.stats.seconds.values())
+        d.update(self.accuracy or {})
+        return d
+
+
+def run_experiment(images: str | Path, options: SfmOptions, known_camera: bool = True,
+                   name: str | None = None, progress: bool = False) -> Experiment:
+    """Reconstruct a capture (:func:`~geoloss.scenes.capture.render_capture`; cached, a failure
+    is recorded, not raised) and measure its labels against the ground truth after a Sim(3)
+    alignment (:func:`~geoloss.photogrammetry.label_accuracy`)."""
+    images = Path(images)
+    if known_camera:
+        options = replace(options, camera=capture_camera(images).colmap_params())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the chapters report the fraction
+        folder = reconstruct(images, options, name=name, on_failure="record", progress=progress)
+    stats = SfmStats.read(folder)
+    accuracy, sim = None, None
+    if stats.n_models and stats.n_registered >= 3:
+        rec = load_model(folder)
+        gt = read_ground_truth(images)
+        sim = align_to_ground_truth(rec, gt)
+        accuracy = accuracy_summary(label_accuracy(rec, gt, sim))
+    return Experiment(images, folder, stats, accuracy, sim)
+
+
+def training_set(exp: Experiment, out_dir: str | Path | None = None, test_sequences: int = 1) -> Path | None:
+    """The 7Scenes training set of an experiment: SfM labels (moved into the ground truth's frame
+    by the Sim(3)) for the training sequences, true poses for every frame of the last
+    ``test_sequences`` sequences (cached beside the SfM run). ``None`` without a usable model."""
+    if not exp.ok or exp.sim is None:
+        return None
+    out = Path(out_dir) if out_dir is not None else exp.sfm_dir / f"7scenes-test{test_sequences}"
+    if (out / "export.json").is_file():
+        return out
+    seqs = sorted({sequence_of(n) for n in image_names(exp.images)})
+    try:
+        tmp = out.with_name(f".{out.name}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        export_7scenes(exp.sfm_dir, tmp, sim=exp.sim, test_sequences=seqs[-test_sequences:],
+                       image_root=exp.images, test_ground_truth=read_ground_truth(exp.images))
+        os.replace(tmp, out)
+    except SfmError:
+        return None
+    return out
+
+
+def feature_rich_comparison(datasets_by_scene: Mapping[str, Path | None], seeds: Sequence[int],
+                            settings: Any) -> pd.DataFrame:
+    """``tab:featurerichcomp``: default PoseNet (ID 0) and the proposed loss (ID 6) trained on the
+    SfM labels of each room (:func:`training_set`), median test errors against the *true*
+    poses (mean over seeds), beside the thesis'."""
+    rows = []
+    for scene, dataset in datasets_by_scene.items():
+        for t in thesis.THESIS_FEATURE_RICH:
+            if t["scene"] != scene:
+                continue
+            row = {"scene": scene, "network": t["network"], "loss ID": t["loss_id"]}
+            if dataset is not None:
+                res = regression.run_study(dataset, [regression.RunSpec(t["loss_id"], s) for s in seeds],
+                                            settings, progress=False)
+                agg = aggregate(res, "loss_id").iloc[0]
+                row.update({"median position m": agg["median_position_m_mean"],
+                            "median rotation °": agg["median_rotation_deg_mean"],
+                            "seeds": int(agg["n_seeds"])})
+            else:
+                row.update({"median position m": math.nan, "median rotation °": math.nan, "seeds": 0})
+            row.update({"thesis position m": t["position_m"], "thesis rotation °": t["rotation_deg"]})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def experiments_table(experiments_by_label: Mapping[str, Experiment]) -> pd.DataFrame:
+    """One row per experiment: registered, models, points, pairs, seconds and label accuracy."""
+    rows = []
+    for label, exp in experiments_by_label.items():
+        r = exp.row()
+        rows.append({"run": label, "registered": f"{r['n_registered']}/{r['n_images']}",
+                     "models": r["n_models"], "model sizes": str(list(r["model_sizes"])[:5]),
+                     "points": r["n_points3D"], "verified pairs": r["n_matched_pairs"],
+                     "labels: median cm": r.get("median_position_cm_registered", math.nan),
+                     "labels: median °": r.get("median_rotation_deg_registered", math.nan),
+                     "labels ≤ 5 cm, 2°": r.get("within", math.nan),
+                     "SfM s": r["seconds"], "failure": r["failure"]})
+    return pd.DataFrame(rows)
+
+
+#: the thesis' West Wing regions of Experiment 0.2 and their rows of ``tab:sfmresults``
+BUILDING_ROWS = {"1a": ("WW, lobby", "lobby"), "1b": ("WW, hallway", "hallway"), "1c": ("WW, lab", "lab")}
+
+
+def building_experiments(frames: int = 15, camera_scale: float = 1 / 6, stride: int = 15,
+                         options: SfmOptions = CONFS["thesis"], seed: int = 0,
+                         progress: bool = False) -> dict[str, tuple[str, Experiment]]:
+    """Experiment 0.2: the synthetic West Wing surveyed region by region (rows 1a-1c: one
+    hand-held sequence of ``frames`` frames per region) and as a whole (row 0: the three
+    sequences in one SfM run). Returns ``{row id: (label, Experiment)}``."""
+    caps = {rid: render_capture("westwing", 1, frames, "handheld", camera_scale, seed, region=region,
+                         stride=stride, progress=progress)
+            for rid, (_, region) in BUILDING_ROWS.items()}
+    out = {"0": ("WW, full", run_experiment(merge_captures(list(caps.values())), options,
+                                            name="westwing-full", progress=progress))}
+    for rid, (label, region) in BUILDING_ROWS.items():
+        out[rid] = (label, run_experiment(caps[rid], options, name=f"westwing-{region}", progress=progress))
+    return out
+
+
+def photos_experiment(scene: str = "uwa_lab_plain", frames: int = 60, camera_scale: float = 1 / 6,
+                      options: SfmOptions = CONFS["thesis"], seed: int = 0, progress: bool = False) -> Experiment:
+    """Experiment 0.3: individually taken photos of a room (random independent poses)."""
+    images = render_capture(scene, 1, frames, "photos", camera_scale, seed, progress=progress)
+    return run_experiment(images, options, name=f"{scene}-photos", progress=progress)
+
+
+def video_experiment(scene: str = "uwa_lab_rich", n_sequences: int = 15, frames: int = 20,
+                     camera_scale: float = 1 / 6, stride: int = 5, options: SfmOptions = CONFS["thesis"],
+                     seed: int = 0, progress: bool = False) -> Experiment:
+    """Experiment 1.1: ``n_sequences`` hand-held video sequences of a room (the thesis: 15)."""
+    images = render_capture(scene, n_sequences, frames, "handheld", camera_scale, seed, stride=stride,
+                     progress=progress)
+    return run_experiment(images, options, name=f"{scene}-video", progress=progress)
+
+
+def timing_study(scene: str = "uwa_lab_rich", frame_counts: Sequence[int] = (20, 40, 80),
+                 matchers: Sequence[str] = MATCHERS, n_sequences: int = 2, camera_scale: float = 1 / 6,
+                 stride: int = 5, options: SfmOptions = CONFS["thesis"], seed: int = 0,
+                 mappers: Sequence[str] | None = None, exhaustive_max: int | None = None,
+                 progress: bool = False) -> pd.DataFrame:
+    """SfM wall time against the number of frames for each matcher and mapper (cached runs keep
+    the wall times they were built with). Frames: the first ``n / n_sequences`` of each of
+    ``n_sequences`` hand-held sequences. ``mappers`` default to ``options.mapper``; exhaustive
+    matching is skipped above ``exhaustive_max`` frames. Columns: ``matcher, mapper, frames,
+    seconds, extract_s, match_s, map_s, registered_fraction, models, verified_pairs, label_cm,
+    label_deg`` (medians over all frames, unregistered = infinite)."""
+    longest = max(frame_counts)
+    per_seq = math.ceil(longest / n_sequences)
+    base = render_capture(scene, n_sequences, per_seq, "handheld", camera_scale, seed, stride=stride,
+                   progress=progress)
+    rows = []
+    for n in frame_counts:
+        images = merge_captures([base], first_frames=math.ceil(n / n_sequences))
+        for mapper in mappers or [options.mapper]:
+            for m in matchers:
+                if m == "exhaustive" and exhaustive_max is not None and n > exhaustive_max:
+                    continue
+                opts = replace(options, matcher=m, mapper=mapper)
+                exp = run_experiment(images, opts, name=f"{scene}-timing-{n}-{m}-{mapper}", progress=progress)
+                st = exp.stats
+                rows.append({"matcher": m, "mapper": mapper, "frames": st.n_images,
+                             "seconds": sum(st.seconds.values()), "extract_s": st.seconds.get("extract"),
+                             "match_s": st.seconds.get("match"), "map_s": st.seconds.get("map"),
+                             "registered_fraction": st.registered_fraction, "models": st.n_models,
+                             "verified_pairs": st.n_matched_pairs,
+                             "label_cm": (exp.accuracy or {}).get("median_position_cm", math.inf),
+                             "label_deg": (exp.accuracy or {}).get("median_rotation_deg", math.inf)})
+    return pd.DataFrame(rows)
+
+
+def sfm_results_table(runs: Mapping[str, tuple[str, SfmStats | None]]) -> pd.DataFrame:
+    """``tab:sfmresults``: our statistics beside the thesis' for each run ``id -> (scene, stats)``.
+
+    ``id`` is the thesis' row (``"0"``, ``"1a"``, ..., ``"3"``); a missing run (``None``) shows as
+    NaN. Columns: ``ID, scene, reg. img., avg. SIFT, matched pairs, avg. matches, points``
+    (ours), the same with ``(thesis)``, plus ``models``, ``registered %``, ``track length`` and
+    ``reproj. px`` of ours.
+    """
+    published = {r["id"]: r for r in thesis.THESIS_SFM_RESULTS}
+    rows = []
+    for rid, (scene, st) in runs.items():
+        t = published.get(rid, {})
+        ok = st is not None
+        rows.append({
+            "ID": rid, "scene": scene,
+            "reg. img.": st.n_registered if ok else math.nan,
+            "of": st.n_images if ok else math.nan,
+            "models": st.n_models if ok else math.nan,
+            "avg. SIFT": st.mean_keypoints if ok else math.nan,
+            "matched pairs": st.n_matched_pairs if ok else math.nan,
+            "avg. matches": st.mean_matches_per_pair if ok else math.nan,
+            "points": st.n_points3D if ok else math.nan,
+            "track length": st.mean_track_length if ok else math.nan,
+            "reproj. px": st.mean_reprojection_error if ok else math.nan,
+            "reg. img. (thesis)": t.get("registered", math.nan),
+            "avg. SIFT (thesis)": t.get("avg_sift", math.nan),
+            "matched pairs (thesis)": t.get("matched_pairs", math.nan),
+            "avg. matches (thesis)": t.get("avg_matches", math.nan),
+            "points (thesis)": t.get("points", math.nan),
+        })
+    return pd.DataFrame(rows)
+
+
+def point_cloud(exp: Experiment) -> Path | None:
+    """The experiment's dense point cloud (PatchMatch, needs CUDA) or, without CUDA, its sparse
+    cloud moved into the ground truth's frame (``sparse-world.ply``); ``None`` without a model."""
+    if not exp.ok:
+        return None
+    dense = dense_reconstruction(exp.sfm_dir)
+    return dense or export_point_cloud(exp.sfm_dir, exp.sfm_dir / "sparse-world.ply", exp.sim)
+
+
+def localizer_summary(exp: Experiment, dataset: str | Path | None) -> pd.DataFrame:
+    """The structure-based localiser (SIFT → 2D–3D → PnP against the experiment's model, the
+    thesis' "Active Search" column) on the test split of ``dataset`` (a :func:`training_set`):
+    one row with the test frames, median position (cm) and rotation (°) errors and the share of
+    failed queries (failures count as infinite error)."""
+    if dataset is None or not exp.ok:
+        return pd.DataFrame([{"test frames": 0, "median cm": math.nan, "median °": math.nan,
+                              "failed": math.nan}])
+    test = datasets.read_dataset(dataset).query("split == 'test'")
+    located = StructureLocalizer(exp.sfm_dir, sim=exp.sim).evaluate(test)
+    return pd.DataFrame([{"test frames": len(test),
+                          "median cm": 100 * float(located.position_error_m.median()),
+                          "median °": float(located.rotation_error_deg.median()),
+                          "failed": float(located.failed.mean())}])
