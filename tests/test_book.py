@@ -45,9 +45,7 @@ def test_bad_profile_names_the_file_and_line(tmp_path):
 
 
 def test_cli_help_lists_subcommands(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["--help"])
-    assert exit_info.value.code == 0
+    assert main(["--help"]) == 0
     out = capsys.readouterr().out
     for command in ("book", "datasets"):
         assert command in out

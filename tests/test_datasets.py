@@ -668,8 +668,10 @@ def test_fetch_zip_slip(http_server, tmp_path, nested):
                 "chess/seq-01.zip": zip_bytes({"seq-01/a.txt": b"a", "../../evil.txt": b"x"})}
     (served / "chess.zip").write_bytes(zip_bytes(evil))
     data = tmp_path / "data"
-    with pytest.raises(DataError, match="evil.txt"):
+    with pytest.raises(DataError, match="evil.txt") as err:
         ds.fetch("7scenes", "chess", root=data, url=f"{url}/chess.zip", progress=False)
+    # the message names what the user asked for, not the deleted temporary download
+    assert str(err.value).startswith(f"{url}/chess.zip") and ".tmp-" not in str(err.value)
     assert not [p for p in tmp_path.rglob("evil.txt")]
     assert files_under(data) == []
 

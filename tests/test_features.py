@@ -246,7 +246,7 @@ def test_cli_errors_are_one_line(scene, cache, tmp_path, geoloss, capsys):
                     "--quiet"]) == 2
     assert "--crops applies to the heads regime" in capsys.readouterr().err
     assert geoloss(["evaluate", str(tmp_path / "nothing")]) == 2
-    assert "run.json: no such file" in capsys.readouterr().err
+    assert f"{tmp_path / 'nothing'}: no such checkpoint" in capsys.readouterr().err
 
 
 def test_cli_finetune_regime(scene, cache, tmp_path, geoloss, capsys):

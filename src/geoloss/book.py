@@ -29,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from geoloss.cache import remove_stale_temporaries, temp_prefix
 from geoloss.errors import GeolossError
 from geoloss.paths import project_root
 from geoloss.profiles import PROFILES
@@ -90,6 +91,46 @@ def load_profile(profile: str, layout: BookLayout | None = None) -> dict[str, An
     if not isinstance(data.get("notebooks", {}), dict):
         raise GeolossError(f"{path}: 'notebooks' must map notebook names to parameter dicts")
     return data
+
+
+def notebook_parameter_names(notebook: Path) -> list[str]:
+    """The names a notebook's ``parameters`` cell assigns (what papermill can set)."""
+    import ast
+
+    nb = json.loads(notebook.read_text())
+    for cell in nb.get("cells", []):
+        if cell.get("cell_type") == "code" and "parameters" in cell.get("metadata", {}).get("tags", []):
+            tree = ast.parse("".join(cell["source"]))
+            return [t.id for node in tree.body if isinstance(node, ast.Assign | ast.AnnAssign)
+                    for t in (node.targets if isinstance(node, ast.Assign) else [node.target])
+                    if isinstance(t, ast.Name)]
+    return []
+
+
+def check_profile(profile: str, layout: BookLayout | None = None) -> None:
+    """Stop before any notebook runs when ``book/params/<profile>.yaml`` names a notebook that is
+    not a chapter or a parameter its notebook does not have (a typo would otherwise run the
+    chapter with its defaults and mark it executed): one line naming the file, the line, and
+    what is known."""
+    layout = layout or BookLayout.default()
+    load_profile(profile, layout)  # exists and parses
+    path = layout.params / f"{profile}.yaml"
+    root = yaml.compose(path.read_text())
+    entries = next((v for k, v in root.value if k.value == "notebooks"), None) if root else None
+    if entries is None or not isinstance(entries, yaml.MappingNode):
+        return
+    chapters = chapter_names(layout)
+    for key, value in entries.value:
+        name = key.value
+        if name not in chapters:
+            raise GeolossError(f"{path}:{key.start_mark.line + 1}: unknown notebook {name!r}; the "
+                               f"chapters are {', '.join(chapters)}")
+        known = notebook_parameter_names(layout.notebooks / f"{name}.ipynb")
+        if isinstance(value, yaml.MappingNode):
+            for param, _ in value.value:
+                if param.value not in known:
+                    raise GeolossError(f"{path}:{param.start_mark.line + 1}: {name} has no parameter "
+                                       f"{param.value!r}; its parameters are {', '.join(known)}")
 
 
 def notebook_parameters(profile: str, name: str, layout: BookLayout | None = None) -> dict[str, Any]:
@@ -161,7 +202,8 @@ def execute_notebook(
     import papermill as pm
 
     output.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{output.stem}.", suffix=".ipynb", dir=output.parent)
+    remove_stale_temporaries(output.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(output.stem), suffix=".ipynb", dir=output.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     start = time.perf_counter()
@@ -204,9 +246,12 @@ def execute_notebooks(
     from tqdm.auto import tqdm
 
     layout = layout or BookLayout.default()
-    if profile not in PROFILES:
-        load_profile(profile, layout)  # a user's own profile file: fail early if it is missing
-    names = names or chapter_names(layout)
+    check_profile(profile, layout)  # a typo stops the build before any notebook runs
+    chapters = chapter_names(layout)
+    unknown = [n for n in names or [] if n not in chapters]
+    if unknown:
+        raise GeolossError(f"unknown chapter {unknown[0]!r} (--only); the chapters are {', '.join(chapters)}")
+    names = names or chapters
     rows = []
     bar = tqdm(names, desc=f"notebooks ({profile})", unit="nb", disable=not progress)
     for name in bar:
@@ -258,7 +303,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     """``geoloss book``: execute the notebooks at a profile and build the HTML book."""
     p = subparsers.add_parser("book", help="execute the notebooks (papermill) and build the book",
                               description=build.__doc__)
-    p.add_argument("--profile", default="book", help="smoke | book | paper (default: book)")
+    p.add_argument("--profile", default="book",
+                   help=f"{' | '.join(PROFILES)} or your own book/params/<name>.yaml (default: book)")
     p.add_argument("--only", nargs="+", metavar="NOTEBOOK", help="execute only these chapters")
     p.add_argument("--force", action="store_true", help="re-execute up-to-date chapters")
     p.add_argument("--no-html", action="store_true", help="execute only, skip jupyter-book")

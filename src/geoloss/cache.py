@@ -4,7 +4,10 @@ A step's output folder is ``<cache_root>/<step>/<name>-<key>``, where ``key`` is
 step's name, its config (any JSON-able dict) and the contents' fingerprints of its input files.
 The folder is built under a temporary name and renamed into place when ``build`` returns, so a
 crash or Ctrl-C never leaves a half-written entry, and a finished entry is never rebuilt unless
-``overwrite=True``. A changed parameter gives a new key, so only what depends on it recomputes.
+``overwrite=True``. Every temporary that geoloss writes (here, :func:`atomic_write_bytes`, the
+frame cache, downloads) is named ``.<name>.tmp-<pid>-<random>`` (:func:`temp_prefix`), so that
+one left by a killed process (SIGKILL, power loss) is recognised and removed by the next run
+that writes there (:func:`remove_stale_temporaries`). A changed parameter gives a new key, so only what depends on it recomputes.
 
 >>> out = cached_dir("render", {"scene": "chess", "n": 10}, build=lambda d: ...)  # doctest: +SKIP
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable
@@ -26,6 +30,57 @@ from geoloss.paths import cache_root
 #: bump to invalidate every cache entry (a change of the cache format itself)
 CACHE_VERSION = 1
 _DONE = ".complete.json"
+_TEMP_RE = re.compile(r"^\..*\.tmp-(\d+)-")
+#: temporaries named before the pid was part of the name: removed once they are this old
+_LEGACY_TEMP_AGE_S = 24 * 3600
+
+
+def temp_prefix(name: str) -> str:
+    """Prefix of a temporary for ``name`` in a folder: ``.<name>.tmp-<pid>-`` (see the module
+    docstring); pass it to :func:`tempfile.mkstemp` / :func:`tempfile.mkdtemp`."""
+    return f".{name}.tmp-{os.getpid()}-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Remove the temporaries in ``folder`` whose writing process is gone (and those of the old
+    naming, ``.tmp-*`` / ``.*.tmp``, older than a day); returns what was removed. A temporary of
+    a process that is still running is left alone."""
+    import time
+
+    folder = Path(folder)
+    removed = []
+    try:
+        entries = list(folder.iterdir())
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for entry in entries:
+        m = _TEMP_RE.match(entry.name)
+        if m:
+            stale = not _alive(int(m.group(1)))
+        elif entry.name.startswith(".tmp-") or (entry.name.startswith(".") and entry.name.endswith(".tmp")):
+            try:
+                stale = time.time() - entry.lstat().st_mtime > _LEGACY_TEMP_AGE_S
+            except FileNotFoundError:
+                continue
+        else:
+            continue
+        if stale:
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+            removed.append(entry)
+    return removed
 
 
 def file_fingerprint(path: str | Path) -> str:
@@ -93,7 +148,8 @@ def cached_dir(
     if (final / _DONE).is_file() and not overwrite:
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{final.name}-", dir=final.parent))
+    remove_stale_temporaries(final.parent)
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(final.name), dir=final.parent))
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700 folders; give the usual mode
     try:
         build(tmp)
@@ -132,7 +188,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.name), dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from geoloss.errors import GeolossError
@@ -23,9 +24,17 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (``geoloss train: error: argument
+    --batch-size: 0 is not a positive integer``, exit 2); ``--help`` shows the usage."""
+
+    def error(self, message: str):  # noqa: D401 - argparse's hook
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``geoloss`` parser with every available subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="geoloss",
         description="Camera pose regression with geometric losses: data, training, the book.",
     )
@@ -38,18 +47,27 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geoloss`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, or a usage error already printed: its exit code
+        return int(done.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2
     try:
         code = args.func(args)
+        sys.stdout.flush()
     except GeolossError as err:
         print(f"geoloss: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("geoloss: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`geoloss scenes list | head -1`): stop quietly, as `ls | head`
+        # does; point stdout at /dev/null so that the interpreter's final flush cannot fail too
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, what a shell reports for a writer whose pipe closed
     return int(code or 0)
 
 

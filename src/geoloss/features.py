@@ -320,9 +320,11 @@ def load_run(checkpoint: str | Path) -> tuple[PoseRegressor, dict[str, Any]]:
     against the recorded weights fingerprint, and the checkpoint's heads are loaded. Finetune
     regime: the whole state dict is loaded.
     """
-    checkpoint = Path(checkpoint)
-    if checkpoint.is_dir():
-        checkpoint = checkpoint / CHECKPOINT
+    given = Path(checkpoint)
+    checkpoint = given / CHECKPOINT if given.is_dir() else given
+    if not checkpoint.is_file():
+        raise GeolossError(f"{given}: no such checkpoint"
+                           + (f" (no {CHECKPOINT} in the folder)" if given.is_dir() else ""))
     info = read_run_info(checkpoint)
     state = load_checkpoint(checkpoint)["model"]
     model = build_model(info["backbone"], head=info.get("head", "posenet"),

@@ -33,7 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from geoloss import losses
-from geoloss.cache import atomic_write_bytes
+from geoloss.cache import atomic_write_bytes, remove_stale_temporaries
 from geoloss.errors import GeolossError
 
 CHECKPOINT = "checkpoint.pt"
@@ -100,6 +100,13 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     device: str = "auto"
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "batch_size", "checkpoint_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
 
     def resolved_device(self) -> torch.device:
         if self.device == "auto":
@@ -173,6 +180,7 @@ def train(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)  # of a run killed while writing its checkpoint
     ckpt_path, log_path = out / CHECKPOINT, out / LOG
     device = config.resolved_device()
     loss_fn = loss if loss is not None else losses.get(config.loss_id, **config.loss_options)

@@ -18,9 +18,11 @@ features, train, evaluate) are imported inside the commands, so that ``geoloss -
 from __future__ import annotations
 
 import argparse
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from geoloss.argtypes import nonnegative_int, positive_float, positive_int
 from geoloss.datasets import read_dataset
 from geoloss.errors import GeolossError
 from geoloss.paths import data_root
@@ -64,22 +66,34 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.regime != "heads" and args.crops != 1:
         raise GeolossError("--crops applies to the heads regime (finetune draws a random crop "
                            "per epoch)")
+    if args.crop > args.short_side:
+        raise GeolossError(f"--crop {args.crop} exceeds --short-side {args.short_side}: the crop "
+                           "is cut from the frame resized to its shorter side")
     iterations = args.iterations if args.iterations is not None else losses.IDS[args.loss].iterations
     config = TrainConfig(loss_id=args.loss, loss_options=options, iterations=iterations,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                          checkpoint_every=args.checkpoint_every, device=args.device)
     out = Path(args.out) if args.out else default_run_dir(args.dataset, args.regime,
                                                           args.backbone, args.loss, args.seed)
+    if out.exists() and not out.is_dir():
+        raise GeolossError(f"{out}: --out is a file, not a run folder")
     table = read_dataset(args.dataset)
     progress = not args.quiet
-    if args.regime == "heads":
-        ckpt = ft.train_heads(args.backbone, table, None, config, out, short_side=args.short_side,
-                              crop=args.crop, n_crops=args.crops, resume=args.resume,
-                              progress=progress)
-    else:
-        ckpt = ft.train_finetune(args.backbone, table, None, config, out,
-                              short_side=args.short_side, crop=args.crop, resume=args.resume,
-                              progress=progress)
+    fresh = not out.exists()
+    try:
+        if args.regime == "heads":
+            ckpt = ft.train_heads(args.backbone, table, None, config, out, short_side=args.short_side,
+                                  crop=args.crop, n_crops=args.crops, resume=args.resume,
+                                  progress=progress)
+        else:
+            ckpt = ft.train_finetune(args.backbone, table, None, config, out,
+                                     short_side=args.short_side, crop=args.crop, resume=args.resume,
+                                     progress=progress)
+    except BaseException:
+        # a run that failed or was interrupted before its first checkpoint leaves nothing behind
+        if fresh and out.is_dir() and not (out / "checkpoint.pt").exists():
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     log = read_log(out)
     last = f", final loss {log['loss'].iloc[-1]:.4g}" if len(log) else ""
     print(f"{ckpt} (loss {args.loss}, {args.regime}, {args.backbone}, {iterations} iterations"
@@ -121,19 +135,20 @@ def add_subcommand(subparsers: Any) -> None:
                    help="reading of the thesis' p in θ and α (default: the loss's, view)")
     p.add_argument("--reduction", choices=["batch_norm", "mean"], default=None,
                    help="batch reduction of the norms (default: the loss's, batch_norm)")
-    p.add_argument("--iterations", type=int, default=None,
+    p.add_argument("--iterations", type=positive_int, default=None,
                    help="training steps (default: the thesis', 30 000; 45 000 for 6*)")
-    p.add_argument("--batch-size", type=int, default=75)
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-size", type=positive_int, default=75)
+    p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--regime", choices=["heads", "finetune"], default="heads",
                    help="heads: frozen backbone, cached features (CPU); finetune: everything")
     p.add_argument("--backbone", choices=list(_BACKBONES), default="efficientnet-lite0")
-    p.add_argument("--short-side", type=int, default=256, help="resize frames to this (px)")
-    p.add_argument("--crop", type=int, default=224, help="square crop fed to the network (px)")
-    p.add_argument("--crops", type=int, default=1,
+    p.add_argument("--short-side", type=positive_int, default=256, help="resize frames to this (px)")
+    p.add_argument("--crop", type=positive_int, default=224,
+                   help="square crop fed to the network (px; at most --short-side)")
+    p.add_argument("--crops", type=positive_int, default=1,
                    help="heads regime: crops per training frame (1 = centre only)")
-    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--checkpoint-every", type=positive_int, default=500)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, ...")
     p.add_argument("--out", default=None, help="run folder (default: <data root>/runs/<name>)")
     p.add_argument("--resume", action="store_true",
@@ -145,7 +160,7 @@ def add_subcommand(subparsers: Any) -> None:
     p.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint.pt or its run folder")
     p.add_argument("--dataset", default=None, help="scene folder (default: the run's)")
     p.add_argument("--split", choices=["test", "train", "all"], default="test")
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--batch-size", type=positive_int, default=32)
     p.add_argument("--csv", default=None, help="also write the per-frame errors here")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_evaluate)

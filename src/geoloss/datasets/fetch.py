@@ -11,6 +11,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from geoloss.cache import remove_stale_temporaries, temp_prefix
 from geoloss.datasets.sevenscenes import SEVEN_SCENES, SEVEN_SCENES_URL
 from geoloss.errors import DataError
 from geoloss.paths import data_root
@@ -26,18 +27,20 @@ def _member_is_symlink(info: zipfile.ZipInfo) -> bool:
     return stat.S_ISLNK(info.external_attr >> 16)
 
 
-def safe_extract(archive: str | Path, dest: str | Path) -> list[Path]:
+def safe_extract(archive: str | Path, dest: str | Path, label: str | Path | None = None) -> list[Path]:
     """Extract a zip into ``dest`` after checking *every* member (nothing is written otherwise).
 
     A member whose resolved path is not inside ``dest`` (``../x``, ``/x``, ``C:x``), or a symbolic
-    link, raises DataError naming the member. Returns the extracted files.
+    link, raises DataError naming the member and the archive as ``label`` (default: its path;
+    :func:`fetch` passes the URL, not its temporary download). Returns the extracted files.
     """
     archive, dest = Path(archive), Path(dest)
+    name_of = label if label is not None else archive
     base = dest.resolve()
     try:
         zf = zipfile.ZipFile(archive)
     except (zipfile.BadZipFile, OSError) as err:
-        raise DataError(f"not a readable zip archive ({err})", path=archive) from None
+        raise DataError(f"not a readable zip archive ({err})", path=name_of) from None
     with zf:
         infos = zf.infolist()
         for info in infos:
@@ -45,25 +48,26 @@ def safe_extract(archive: str | Path, dest: str | Path) -> list[Path]:
             target = (base / name).resolve()
             if (name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name) or "\\" in name
                     or not target.is_relative_to(base)):
-                raise DataError(f"archive member {name!r} would be written outside {dest}",
-                                path=archive)
+                raise DataError(f"archive member {name!r} would be written outside the target folder",
+                                path=name_of)
             if _member_is_symlink(info):
-                raise DataError(f"archive member {name!r} is a symbolic link", path=archive)
+                raise DataError(f"archive member {name!r} is a symbolic link", path=name_of)
         try:
             zf.extractall(dest)
         except (zipfile.BadZipFile, OSError, EOFError) as err:
-            raise DataError(f"cannot extract archive ({err})", path=archive) from None
+            raise DataError(f"cannot extract archive ({err})", path=name_of) from None
     return [dest / i.filename for i in infos if not i.is_dir()]
 
 
-def _extract_nested(folder: Path, depth: int = 3) -> None:
-    """Extract zips inside ``folder`` (7Scenes' ``seq-01.zip``) next to themselves, then drop them."""
+def _extract_nested(folder: Path, label: str, depth: int = 3) -> None:
+    """Extract zips inside ``folder`` (7Scenes' ``seq-01.zip``) next to themselves, then drop
+    them; errors name ``label`` and the nested archive's path inside it."""
     for _ in range(depth):
         nested = sorted(folder.rglob("*.zip"))
         if not nested:
             return
         for z in nested:
-            safe_extract(z, z.parent)
+            safe_extract(z, z.parent, label=f"{label} › {z.relative_to(folder)}")
             z.unlink()
 
 
@@ -133,17 +137,18 @@ def fetch(
     expected = (sha256 or KNOWN_SHA256.get((dataset, scene)) or "").lower() or None
     created = not base.exists()
     base.mkdir(parents=True, exist_ok=True)
-    fd, tmp_zip_name = tempfile.mkstemp(prefix=f".{scene}.", suffix=".zip.part", dir=base)
+    remove_stale_temporaries(base)
+    fd, tmp_zip_name = tempfile.mkstemp(prefix=temp_prefix(f"{scene}.zip"), dir=base)
     os.close(fd)
     tmp_zip = Path(tmp_zip_name)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{scene}.", suffix=".tmp", dir=base))
+    tmp_dir = Path(tempfile.mkdtemp(prefix=temp_prefix(scene), dir=base))
     try:
         digest = _download(src, tmp_zip, progress)
         if expected is not None and digest != expected:
             raise DataError(f"SHA-256 mismatch: expected {expected}, got {digest}", path=src)
-        safe_extract(tmp_zip, tmp_dir)
+        safe_extract(tmp_zip, tmp_dir, label=src)
         tmp_zip.unlink()
-        _extract_nested(tmp_dir)
+        _extract_nested(tmp_dir, src)
         entries = [e for e in tmp_dir.iterdir() if e.name != "__MACOSX"]
         content = entries[0] if len(entries) == 1 and entries[0].is_dir() else tmp_dir
         if target.exists():

@@ -20,7 +20,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from geoloss.cache import atomic_write_bytes, stat_fingerprint, step_key
+from geoloss.cache import (
+    atomic_write_bytes,
+    remove_stale_temporaries,
+    stat_fingerprint,
+    step_key,
+    temp_prefix,
+)
 from geoloss.datasets.table import TABLE_COLUMNS, poses_of
 from geoloss.errors import DataError
 from geoloss.paths import cache_root
@@ -81,7 +87,8 @@ def _build_frames(images: Sequence[str], short_side: int, final: Path, progress:
     from tqdm import tqdm
 
     final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp", dir=final.parent)
+    remove_stale_temporaries(final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(final.name), dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     out = None

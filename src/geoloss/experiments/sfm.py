@@ -236,8 +236,11 @@ def sfm_results_table(runs: Mapping[str, tuple[str, SfmStats | None]]) -> pd.Dat
 
     ``id`` is the thesis' row (``"0"``, ``"1a"``, ..., ``"3"``); a missing run (``None``) shows as
     NaN. Columns: ``ID, scene, reg. img., avg. SIFT, matched pairs, avg. matches, points``
-    (ours), the same with ``(thesis)``, plus ``models``, ``registered %``, ``track length`` and
-    ``reproj. px`` of ours.
+    (ours), the same with ``(thesis)``, plus ``of``, ``models``, ``verified pairs``, ``track
+    length`` and ``reproj. px`` of ours. *matched pairs* is what the thesis' counts most likely
+    are (its row 3 is nearly every pair of 3288 images): pairs with any raw match
+    (:attr:`SfmStats.n_raw_pairs`); *verified pairs* have a two-view geometry with at least 15
+    inliers, and *avg. matches* is the inlier matches per verified pair.
     """
     published = {r["id"]: r for r in thesis.THESIS_SFM_RESULTS}
     rows = []
@@ -250,7 +253,8 @@ def sfm_results_table(runs: Mapping[str, tuple[str, SfmStats | None]]) -> pd.Dat
             "of": st.n_images if ok else math.nan,
             "models": st.n_models if ok else math.nan,
             "avg. SIFT": st.mean_keypoints if ok else math.nan,
-            "matched pairs": st.n_matched_pairs if ok else math.nan,
+            "matched pairs": st.n_raw_pairs if ok else math.nan,
+            "verified pairs": st.n_matched_pairs if ok else math.nan,
             "avg. matches": st.mean_matches_per_pair if ok else math.nan,
             "points": st.n_points3D if ok else math.nan,
             "track length": st.mean_track_length if ok else math.nan,

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from geoloss.datasets.sevenscenes import is_colour_frame
 from geoloss.errors import DataError
 from geoloss.photogrammetry.log import say
 
@@ -135,27 +136,40 @@ def extract_frames(video: str | Path, out_dir: str | Path, every: int = 5, sharp
     return out_dir
 
 
+def _images_of(names: Sequence[str]) -> list[str]:
+    """The colour frames among file names: images, and in a 7Scenes-style folder (``*.color.png``
+    beside ``*.depth.png``) only the colour ones, by the layout's own naming."""
+    images = [n for n in names if Path(n).suffix.lower() in IMAGE_SUFFIXES]
+    if any(is_colour_frame(n) for n in images):
+        return [n for n in images if is_colour_frame(n)]
+    return [n for n in images if not n.endswith(".depth.png")]
+
+
 def image_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    """The colour frames of a folder, sorted (depth maps of a 7Scenes-layout folder are not)."""
+    return sorted(folder / n for n in _images_of([p.name for p in folder.iterdir() if p.is_file()]))
 
 
-def check_same_size(images: Sequence[Path], stage: str = "images") -> tuple[int, int]:
-    """``(width, height)`` shared by all ``images``; DataError naming the first that differs."""
+def check_same_size(images: Sequence[Path], stage: str = "images",
+                    labels: Sequence[str | Path] | None = None) -> tuple[int, int]:
+    """``(width, height)`` shared by all ``images``; DataError naming the first that differs
+    (as ``labels[i]``, e.g. the user's own file rather than a link to it)."""
     from PIL import Image, UnidentifiedImageError
 
+    labels = list(images) if labels is None else list(labels)
     size = None
-    for img in images:
+    for img, label in zip(images, labels, strict=True):
         try:
             with Image.open(img) as im:
                 s = im.size
         except (UnidentifiedImageError, OSError) as err:
-            raise DataError(f"[{stage}] cannot read the image ({err})", path=img) from None
+            raise DataError(f"[{stage}] cannot read the image ({err})", path=label) from None
         if size is None:
             size = s
         elif s != size:
-            raise DataError(f"[{stage}] image is {s[0]}x{s[1]} but {images[0].name} is "
+            raise DataError(f"[{stage}] image is {s[0]}x{s[1]} but {labels[0]} is "
                             f"{size[0]}x{size[1]}: one shared camera needs frames of one size",
-                            path=img)
+                            path=label)
     if size is None:
         raise DataError(f"[{stage}] no images")
     return size
@@ -172,54 +186,70 @@ def prepare_images(inputs: Sequence[str | Path], out_dir: str | Path, every: int
     size (one shared camera). Returns ``out_dir``.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if not inputs:
         raise DataError("[images] no input videos or image folders")
-    all_images: list[Path] = []
-    for item in map(Path, inputs):
-        if item.is_file() and item.suffix.lower() in VIDEO_SUFFIXES:
-            say(progress, f"frames from {item} (every {every}th)")
-            folder = extract_frames(item, out_dir / item.stem, every, sharpest, min_sharpness_ratio,
-                                    max_frames)
-            all_images += image_files(folder)
-        elif item.is_dir():
-            subs = [d for d in sorted(item.iterdir()) if d.is_dir() and image_files(d)]
-            sources = [item] if image_files(item) else subs
-            if not sources:
-                raise DataError("[images] the folder has no images (.png/.jpg) and no image "
-                                "sub-folders", path=item)
-            for src in sources:
-                link = out_dir / src.name
-                if link.is_symlink() or link.exists():
-                    if link.resolve() != src.resolve():
-                        raise DataError(f"[images] two inputs are both called {src.name!r}", path=src)
-                else:
-                    link.symlink_to(src.resolve(), target_is_directory=True)
-                all_images += image_files(link)
-        elif item.is_file():
-            raise DataError(f"[frames] not a video ({', '.join(VIDEO_SUFFIXES)}) or an image folder",
-                            path=item)
-        else:
-            raise DataError("[images] does not exist", path=item)
-    if not all_images:
-        raise DataError("[images] the inputs hold no frames", path=out_dir)
-    check_same_size(all_images)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    images: list[Path] = []  # what SfM will read (links, extracted frames) ...
+    labels: list[Path | str] = []  # ... and how to name each to the user
+    created: list[Path] = []  # removed again if an input turns out bad: nothing half-written
+    try:
+        for item in map(Path, inputs):
+            if item.is_file() and item.suffix.lower() in VIDEO_SUFFIXES:
+                say(progress, f"frames from {item} (every {every}th)")
+                target = out_dir / item.stem
+                if not target.exists():
+                    created.append(target)
+                folder = extract_frames(item, target, every, sharpest, min_sharpness_ratio, max_frames)
+                frames = image_files(folder)
+                images += frames
+                labels += [f"{item} (frame {k})" for k in range(len(frames))]
+            elif item.is_dir():
+                subs = [d for d in sorted(item.iterdir()) if d.is_dir() and image_files(d)]
+                sources = [item] if image_files(item) else subs
+                if not sources:
+                    raise DataError("[images] the folder has no images (.png/.jpg) and no image "
+                                    "sub-folders", path=item)
+                for src in sources:
+                    link = out_dir / src.name
+                    if link.is_symlink() or link.exists():
+                        if link.resolve() != src.resolve():
+                            raise DataError(f"[images] two inputs are both called {src.name!r}", path=src)
+                    else:
+                        link.symlink_to(src.resolve(), target_is_directory=True)
+                        created.append(link)
+                    files = image_files(src)
+                    images += [link / f.name for f in files]
+                    labels += files
+            elif item.is_file():
+                raise DataError(f"[frames] not a video ({', '.join(VIDEO_SUFFIXES)}) or an image folder",
+                                path=item)
+            else:
+                raise DataError("[images] does not exist", path=item)
+        if not images:
+            raise DataError("[images] the inputs hold no frames", path=out_dir)
+        check_same_size(images, labels=labels)
+    except BaseException:
+        for path in created:
+            if path.is_symlink() or path.is_file():
+                path.unlink(missing_ok=True)
+            else:
+                shutil.rmtree(path, ignore_errors=True)
+        raise
     return out_dir
 
 
-
-
 def sequence_of(name: str) -> str:
+    """The sequence of an image name: its first folder (``""`` for a flat image root)."""
     parts = Path(name).parts
     return parts[0] if len(parts) > 1 else ""
 
 
 def image_names(image_dir: Path) -> list[str]:
+    """Names (``seq/frame.png``, relative to ``image_dir``) of every colour frame under an image
+    root, sorted; sequence folders may be links."""
     names = []
-    for folder, dirs, files in os.walk(image_dir, followlinks=True):  # sequences may be links
+    for folder, dirs, files in os.walk(image_dir, followlinks=True):
         dirs[:] = [d for d in dirs if not d.startswith(".")]
         rel = Path(folder).relative_to(image_dir)
-        names += [str(rel / f) for f in files if Path(f).suffix.lower() in IMAGE_SUFFIXES]
+        names += [str(rel / f) for f in _images_of(files)]
     return sorted(names)
-
-

@@ -43,7 +43,7 @@ from geoloss.photogrammetry.stats import (
     model_statistics,
 )
 
-__all__ = ["CONFS", "MAPPERS", "MATCHERS", "MIN_REGISTERED_FRACTION", "SfmOptions", "global_descriptors",
+__all__ = ["CONFS", "MAPPERS", "check_camera", "MATCHERS", "MIN_REGISTERED_FRACTION", "SfmOptions", "global_descriptors",
            "load_model", "preset", "reconstruct", "retrieval_pairs", "run_sfm", "sequential_pairs",
            "sift_keypoints"]
 
@@ -51,7 +51,7 @@ MATCHERS = ("exhaustive", "sequential", "retrieval")
 MAPPERS = ("incremental", "global")
 #: below this share of registered frames :func:`run_sfm` warns (nerfstudio's threshold)
 MIN_REGISTERED_FRACTION = 0.8
-_SFM_VERSION = 2
+_SFM_VERSION = 3  # 3: n_raw_pairs counts pairs with a raw match, n_tried_pairs the rest
 
 
 @dataclass(frozen=True)
@@ -93,8 +93,25 @@ class SfmOptions:
         if self.mapper not in MAPPERS:
             raise ValueError(f"unknown mapper {self.mapper!r}; choose one of {', '.join(MAPPERS)}")
         if self.camera is not None:
-            object.__setattr__(self, "camera", (str(self.camera[0]), tuple(float(v) for v in self.camera[1])))
+            camera = (str(self.camera[0]).upper(), tuple(float(v) for v in self.camera[1]))
+            check_camera(*camera)
+            object.__setattr__(self, "camera", camera)
 
+
+
+def check_camera(model: str, params: Sequence[float]) -> None:
+    """Raise ``ValueError`` unless ``params`` are valid parameters of COLMAP camera ``model``
+    (e.g. ``PINHOLE``: fx, fy, cx, cy), naming what the model needs."""
+    import pycolmap
+
+    if model not in pycolmap.CameraModelId.__members__ or model == "INVALID":
+        known = ", ".join(m for m in pycolmap.CameraModelId.__members__ if m != "INVALID")
+        raise ValueError(f"unknown COLMAP camera model {model!r}; known: {known}")
+    camera = pycolmap.Camera.create_from_model_name(1, model, 1.0, 100, 100)
+    expected = len(camera.params)
+    if len(params) != expected or not all(math.isfinite(v) for v in params):
+        raise ValueError(f"camera model {model} takes {expected} parameters ({camera.params_info}), "
+                         f"got {len(params)}: {', '.join(f'{v:g}' for v in params)}")
 
 
 #: named presets (see the module docstring); :func:`preset` returns one with overrides

@@ -24,7 +24,9 @@ class SfmStats:
     From the database: ``n_images``; ``mean_keypoints`` (SIFT features per image);
     ``n_matched_pairs`` (image pairs whose verified two-view geometry has ≥ ``min_inliers``
     inlier matches); ``mean_matches_per_pair`` (inlier matches per such pair); ``n_raw_pairs``
-    (pairs with any raw match, probably what the thesis counted). From the largest model:
+    (pairs with at least one raw descriptor match, probably what the thesis counted);
+    ``n_tried_pairs`` (pairs the matcher compared: N(N−1)/2 under exhaustive matching). From the
+    largest model:
     ``n_registered``, ``n_points3D``, ``mean_track_length`` (observations per point),
     ``mean_reprojection_error`` (pixels). ``n_models``: models COLMAP split the scene into;
     ``model_sizes``: registered images per model, largest first. ``registered_per_sequence``:
@@ -42,6 +44,7 @@ class SfmStats:
     n_raw_pairs: int
     mean_track_length: float
     mean_reprojection_error: float
+    n_tried_pairs: int = 0
     model_sizes: tuple[int, ...] = ()
     registered_per_sequence: Mapping[str, tuple[int, int]] = field(default_factory=dict)
     seconds: Mapping[str, float] = field(default_factory=dict)
@@ -79,10 +82,12 @@ class SfmStats:
 
 
 def database_statistics(database: str | Path, min_inliers: int = MIN_INLIERS) -> dict[str, Any]:
-    """Counts from a COLMAP database: images, keypoints per image, verified and raw pairs.
+    """Counts from a COLMAP database: images, keypoints per image, verified, raw and tried pairs.
 
     A pair counts as matched when its two-view geometry has at least ``min_inliers`` inlier
-    matches (``num_verified_image_pairs`` would also count pairs that failed verification).
+    matches (``num_verified_image_pairs`` would also count pairs that failed verification); as
+    raw-matched when it has at least one descriptor match; as tried when the matcher wrote a
+    row for it (``num_matched_image_pairs``, which counts empty rows too).
     """
     import pycolmap
 
@@ -90,7 +95,8 @@ def database_statistics(database: str | Path, min_inliers: int = MIN_INLIERS) ->
     try:
         n_images = int(db.num_images())
         n_kp = int(db.num_keypoints())
-        n_raw = int(db.num_matched_image_pairs())
+        n_tried = int(db.num_matched_image_pairs())
+        _, raw_counts = db.read_num_matches()
         _, inliers = db.read_two_view_geometry_num_inliers()
     finally:
         db.close()
@@ -101,7 +107,8 @@ def database_statistics(database: str | Path, min_inliers: int = MIN_INLIERS) ->
         "mean_keypoints": n_kp / max(n_images, 1),
         "n_matched_pairs": int(len(good)),
         "mean_matches_per_pair": float(good.mean()) if len(good) else 0.0,
-        "n_raw_pairs": n_raw,
+        "n_raw_pairs": int(np.count_nonzero(np.asarray(raw_counts) > 0)),
+        "n_tried_pairs": n_tried,
     }
 
 
