@@ -1,17 +1,25 @@
 """geoloss.photogrammetry: frames from video, SfM statistics, alignment, export, localiser.
 
-One small real SfM run is shared by the tests that need a model: 60 rendered hand-held frames of
-``uwa_lab_rich`` at 480×270, split into two sequences of 30. Why that size: COLMAP's result on a
-small capture differs between machines (SIFT, RANSAC and bundle adjustment see different floats
-and thread timings), and the earlier fixture (40 frames at 320×180, ~460 SIFT features per frame)
-was borderline: one thread gave 30/40 frames registered in 3 models and labels 11 cm off, two
-threads 40/40 and 1.9 cm. This capture registered 60/60 in every one of 13 runs that varied the
-thread count (1, 2, all), COLMAP's seed (0, 1, 2), SIFT features (1024, 2048), the inlier
-thresholds (the book's 50/15 and COLMAP's 100/30), the mapper (incremental, global), the matcher
-(exhaustive, sequential) and ±2 grey levels of image noise; its weakest registered frame saw 219
-3D points (COLMAP needs 15 to 30), labels were 0.23-1.13 cm / 0.06-0.28° from the truth and the
-floor 0.6-1.7° from level (``/tmp`` study script, quoted in the issue note). The tolerances below
-are two to three times those worst cases.
+One small real SfM run is shared by the tests that need a model: an orbit round the rich lab's
+middle (:func:`~geoloss.scenes.capture.render_capture` ``kind="orbit"``), 40 frames at 480×270 in
+two sequences of 20, reconstructed with the book's ``small-frames`` preset on one thread.
+
+Why this capture: COLMAP's result on a small capture differs between machines (SIFT, RANSAC and
+bundle adjustment see other floats and thread timings), so a test may only rest on a
+reconstruction with room to spare. The earlier fixture, 40 hand-held frames at 320×180 (~460
+SIFT features a frame, the walk starting on a close-up of a whiteboard), registered 30/40 frames
+in 3 models with one thread and 40/40 with two, on one and the same machine. This orbit sees the
+far half of the room at 2-4 m from every frame: ``python benchmarks/sfm_margin.py`` reconstructs
+it under ten variations (1, 2 and all threads; COLMAP seeds 0-2; 1024 SIFT features; COLMAP's own
+inlier thresholds 100/30; GLOMAP's mapper; sequential matching; ±2 grey levels of noise) and
+every run registered 40/40 in one model, the weakest frame with 905 3D points (15 suffice), labels
+0.12-0.23 cm / 0.07-0.11° median (0.48 cm / 0.28° at the worst frame), the floor 0.01-0.21° from
+level, the camera-height scale within 1 % of the truth; through H.264 (``--runs mp4``, what
+``geoloss sfm VIDEO`` sees) 40/40 too, weakest frame 915 points, labels 0.18 cm.
+
+So a full registration is a precondition here (asserted, with a message), and the tolerances are
+an order of magnitude above those worst cases but below what a split or folded model gives
+(decimetres and degrees: the failure these tests exist to catch).
 """
 
 from __future__ import annotations
@@ -69,9 +77,8 @@ def rendered(tmp_path_factory):
 @pytest.fixture(scope="module")
 def sfm(rendered):
     work = rendered["tmp"] / "sfm"
-    opts = pg.SfmOptions(matcher="exhaustive", camera=rendered["camera"].colmap_params(),
-                         max_features=2048, num_threads=1, init_min_inliers=50,
-                         abs_pose_min_inliers=15)  # one thread: a reproducible model
+    # the book's preset for its small frames; one thread: the same model on every run here
+    opts = pg.preset("small-frames", camera=rendered["camera"].colmap_params(), num_threads=1)
     stats = pg.run_sfm(rendered["root"], work, options=opts)
     (work / "images").symlink_to(rendered["root"], target_is_directory=True)
     return {"dir": work, "stats": stats, **rendered}
@@ -178,8 +185,8 @@ def test_sequence_that_never_registers_is_named(rendered, tmp_path):
     for f in sorted((rendered["root"] / "seq-01").glob("*.png"))[:14]:
         shutil.copy(f, root / "seq-01" / f.name)
     _noise_images(root / "seq-02", 4, size=FRAME_SIZE)
-    opts = pg.SfmOptions(camera=rendered["camera"].colmap_params(), max_features=1024, num_threads=1,
-                         init_min_inliers=50, abs_pose_min_inliers=15)
+    opts = pg.preset("small-frames", camera=rendered["camera"].colmap_params(), max_features=1024,
+                     num_threads=1)
     with pytest.raises(pg.SfmError, match=r"root.*\[sfm/mapping\].*sequence seq-02"), \
             pytest.warns(UserWarning, match="registered"):
         pg.run_sfm(root, tmp_path / "work", options=opts)
@@ -213,7 +220,9 @@ def test_sfm_statistics_match_the_database_and_model(sfm):
         # num_verified_image_pairs would also count pairs that failed verification
         assert st.n_matched_pairs == len(good) <= db.num_verified_image_pairs()
         assert st.mean_matches_per_pair == pytest.approx(np.mean(good))
-        assert st.n_raw_pairs == db.num_matched_image_pairs() == N_FRAMES * (N_FRAMES - 1) // 2
+        assert st.n_tried_pairs == db.num_matched_image_pairs() == N_FRAMES * (N_FRAMES - 1) // 2
+        _, raw = db.read_num_matches()
+        assert st.n_raw_pairs == sum(n > 0 for n in raw) <= st.n_tried_pairs
     finally:
         db.close()
     rec = pg.load_model(work)
@@ -235,7 +244,7 @@ def test_sfm_labels_match_ground_truth_after_sim3(sfm):
     errors = pg.label_accuracy(rec, sfm["gt"])
     summary = pg.accuracy_summary(errors)
     assert len(errors) == N_FRAMES
-    # worst of 13 varied runs: 1.13 cm / 0.28° (module docstring)
+    # the margin runs' worst medians: 0.23 cm / 0.11° (module docstring)
     assert summary["median_position_cm_registered"] < 3.0
     assert summary["median_rotation_deg_registered"] < 1.0
     assert (~errors["registered"] == np.isinf(errors["position_error_m"])).all()
@@ -302,20 +311,20 @@ def test_sequential_pairs_stay_in_sequence_and_add_loop_closures():
 @pytest.mark.colmap
 @pytest.mark.slow
 def test_gravity_and_metric_scale_on_a_real_model(sfm):
-    """On the rendered room (floor at y = 0, y up): the floor the model finds is the true floor,
-    and the scale from the camera height (within 20 %: the floor is sparse) or from one known
-    distance (within 5 %) is the true scale."""
+    """On the rendered room (floor at y = 0, y up): the floor the model finds is the true floor
+    (within 2°; the margin runs: ≤ 0.21°), and the scale from the camera height (within 10 %; the
+    margin runs: ≤ 1 %) or from one known distance (within 5 %) is the true scale."""
     rec = pg.load_model(sfm["dir"])
     truth = pg.align_to_ground_truth(rec, sfm["gt"])
     gravity, info = pg.gravity_alignment(rec)
     rest = truth.R @ gravity.R.T  # what is left after gravity alignment: a turn about y
-    assert np.degrees(np.arccos(np.clip((rest @ [0.0, 1.0, 0.0])[1], -1, 1))) < 3.0
+    assert np.degrees(np.arccos(np.clip((rest @ [0.0, 1.0, 0.0])[1], -1, 1))) < 2.0
     names, p, _ = pg.camera_poses(rec)
     gt = sfm["gt"].loc[names]
     height = float(np.median(gt["py"]))
-    assert info["camera_height"] * truth.s == pytest.approx(height, rel=0.2)
+    assert info["camera_height"] * truth.s == pytest.approx(height, rel=0.1)
     metric = pg.scale_from_camera_height(rec, height, gravity)
-    assert metric.s == pytest.approx(truth.s, rel=0.2)
+    assert metric.s == pytest.approx(truth.s, rel=0.1)
     # a tape measure between the two cameras farthest apart: a 1 cm label error is then < 1 %
     true_p = gt[["px", "py", "pz"]].to_numpy(float)
     gaps = np.linalg.norm(true_p[:, None] - true_p[None], axis=2)
@@ -440,15 +449,16 @@ def test_cli_sfm_on_a_rendered_video(rendered, tmp_path, capsys):
     assert rc == 0
     printed = capsys.readouterr().out
     stats = pg.SfmStats.read(out)
-    # the PNG capture's weakest frame sees > 1000 points (module docstring); the MP4's
-    # compression costs features, so the bar is lower than the PNG tests' but far above a split
-    assert stats.n_images == N_FRAMES and stats.registered_fraction >= 0.9, stats
+    # through H.264 the capture still registers 40/40, its weakest frame with 915 points
+    # (benchmarks/sfm_margin.py --runs mp4): a full registration is a precondition here too
+    assert stats.n_images == N_FRAMES and stats.n_registered == N_FRAMES, \
+        f"precondition: every frame registers ({stats.n_registered}/{stats.n_images})"
     assert f'"n_registered": {stats.n_registered}' in printed and (out / "sparse.ply").is_file()
     gt = rendered["gt"].reset_index()
     gt["image"] = [f"video/frame-{i:06d}.png" for i in range(len(gt))]  # the video's frame order
     errors = pg.label_accuracy(pg.load_model(out), gt.set_index("image"))
     assert errors["registered"].sum() == stats.n_registered  # frames are named as their source
-    assert pg.accuracy_summary(errors)["median_position_cm_registered"] < 5.0
+    assert pg.accuracy_summary(errors)["median_position_cm_registered"] < 3.0  # the margin run: 0.18 cm
     assert (out / "images" / "video" / "frames.csv").is_file()
 
 
@@ -479,8 +489,8 @@ def test_cli_export_writes_a_metric_gravity_aligned_training_set(rendered, tmp_p
     half = N_FRAMES // 2
     length = np.linalg.norm(np.diff(p[:half], axis=0), axis=1).sum()
     true_length = np.linalg.norm(np.diff(true_p[:half], axis=0), axis=1).sum()
-    # the camera-height scale: within 2.3 % in the 13 varied runs; 20 % allows for a sparse floor
-    assert length == pytest.approx(true_length, rel=0.2)
+    # the camera-height scale: within 1 % in the margin runs (module docstring)
+    assert length == pytest.approx(true_length, rel=0.1)
     assert "scale" in capsys.readouterr().out
     with pytest.raises(DataError, match="exists"):
         pg.export_training_set(out, dataset)
