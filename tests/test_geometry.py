@@ -157,3 +157,37 @@ def test_rotation_error_is_exact_for_tiny_angles():
     tiny = np.radians(1e-7)
     q = np.array([np.cos(tiny / 2), np.sin(tiny / 2), 0, 0])
     assert g.rotation_error_deg(q, [1.0, 0, 0, 0]) == pytest.approx(1e-7, rel=1e-6)
+
+
+def test_a_pycolmap_rigid3d_converts_like_colmap_qvec_tvec():
+    """``from_rigid3d`` (what SfM models and PnP return) agrees with the text format's
+    ``from_colmap``: the camera centre is ``-R^T t`` and the quaternion the inverse rotation."""
+    pycolmap = pytest.importorskip("pycolmap")
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        R_w2c = Rotation.random(random_state=int(rng.integers(1000))).as_matrix()
+        t = rng.normal(0, 2, 3)
+        T = pycolmap.Rigid3d(np.c_[R_w2c, t])
+        qvec, tvec = g.rigid3d_to_colmap(T)
+        np.testing.assert_allclose(tvec, t, atol=1e-12)
+        p, q = g.from_rigid3d(T)
+        p2, q2 = g.from_colmap(qvec, tvec)
+        np.testing.assert_allclose(p, -R_w2c.T @ t, atol=1e-9)
+        np.testing.assert_allclose(p, p2, atol=1e-12)
+        assert g.rotation_error_deg(q, q2) < 1e-6
+        np.testing.assert_allclose(g.quat_to_matrix(q), R_w2c.T, atol=1e-9)
+
+
+def test_look_at_and_yaw_pitch_are_level_cameras():
+    p = np.array([1.0, 1.5, 2.0])
+    q = g.look_at(p, p + [3.0, 0.0, 4.0])
+    R = g.quat_to_matrix(q)
+    np.testing.assert_allclose(R[:, 2], [0.6, 0.0, 0.8], atol=1e-12)  # forward: at the target
+    assert abs(R[1, 0]) < 1e-12  # the x axis (right) is level: no roll
+    q2 = g.yaw_pitch_quat(np.array(np.arctan2(3.0, 4.0)))
+    assert g.rotation_error_deg(q, q2) < 1e-6
+    np.testing.assert_allclose(g.yaw_matrix(np.pi / 2) @ [0, 0, 1.0], [1.0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(g.rotation_between(np.array([0, 0, 1.0]), np.array([0, 1.0, 0])) @ [0, 0, 1.0],
+                               [0, 1.0, 0], atol=1e-12)

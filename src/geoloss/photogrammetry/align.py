@@ -33,9 +33,7 @@ def camera_poses(rec: Any) -> tuple[list[str], np.ndarray, np.ndarray]:
         image = rec.images[image_id]
         if not image.has_pose:
             continue
-        T = image.cam_from_world()
-        xyzw = np.asarray(T.rotation.quat, dtype=float)
-        p, q = geometry.from_colmap(np.r_[xyzw[3], xyzw[:3]], np.asarray(T.translation, dtype=float))
+        p, q = geometry.from_rigid3d(image.cam_from_world())
         names.append(image.name)
         ps.append(p)
         qs.append(q)
@@ -43,6 +41,7 @@ def camera_poses(rec: Any) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 
 def model_points(rec: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The 3D points (N×3, model units) and their colours (N×3 uint8) of a model."""
     pts = rec.points3D
     if not len(pts):
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
@@ -113,7 +112,7 @@ def gravity_from_points(points: np.ndarray, p: np.ndarray, q: np.ndarray, seed: 
     the lowest dense layer of the points below the cameras (the floor rather than a table top,
     and not the few stray points below it).
     ``threshold`` (model units) defaults to 1 % of the points' extent. The cameras' median x, z
-    go to 0. Returns the :class:`~geoloss.Sim3` and ``{"floor_points", "camera_height",
+    go to 0. Returns the :class:`~geoloss.geometry.Sim3` and ``{"floor_points", "camera_height",
     "tilt_deg"}`` (inliers of the floor, the cameras' median height above it in model units, the
     angle between the floor normal and the cameras' up).
     """

@@ -111,9 +111,7 @@ class StructureLocalizer:
         if ans is None or int(ans["num_inliers"]) < self.min_inliers:
             fail["num_inliers"] = 0 if ans is None else int(ans["num_inliers"])
             return fail
-        T = ans["cam_from_world"]
-        xyzw = np.asarray(T.rotation.quat, dtype=float)
-        p, q = geometry.from_colmap(np.r_[xyzw[3], xyzw[:3]], np.asarray(T.translation, dtype=float))
+        p, q = geometry.from_rigid3d(ans["cam_from_world"])
         if self.sim is not None:
             p, q = self.sim.apply_poses(p, q)
         return {"p": p, "q": q, "success": True, "num_matches": int(len(qi)),
