@@ -99,3 +99,21 @@ def test_mean_pose_baseline(tmp_path):
     baseline = ex.mean_pose_baseline(root)
     assert baseline["median_position_m"] == pytest.approx(3.0)
     assert baseline["median_rotation_deg"] == pytest.approx(45.0)
+
+
+def test_the_photos_summary_says_which_room_failed():
+    from geoloss.experiments import sfm
+    from geoloss.photogrammetry import SfmStats
+
+    def exp(registered, cm):
+        stats = SfmStats(n_images=120, n_registered=registered, n_models=1, n_points3D=10, mean_keypoints=1.0,
+                         n_matched_pairs=1, mean_matches_per_pair=1.0, n_raw_pairs=1, mean_track_length=2.0,
+                         mean_reprojection_error=0.5)
+        return sfm.Experiment(Path("."), Path("."), stats, {"median_position_cm_registered": cm,
+                                                            "median_rotation_deg_registered": 1.0}, None)
+
+    text = sfm.photos_summary(exp(45, 87.2), exp(120, 0.25))
+    assert "plain room registered 45 of 120 photos" in text and "a failed reconstruction, as in the thesis" in text
+    assert "rich room photographed the same way registered 120 of 120 photos" in text and "failed too" not in text
+    text = sfm.photos_summary(exp(118, 1.0), exp(60, 0.2))
+    assert "ours did **not**" in text and "(it failed too)" in text

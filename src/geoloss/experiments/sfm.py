@@ -44,7 +44,7 @@ from geoloss.photogrammetry import (
 from geoloss.scenes.capture import capture_camera, merge_captures, read_ground_truth, render_capture
 
 __all__ = ["BUILDING_ROWS", "Experiment", "building_experiments", "experiments_table",
-           "feature_rich_comparison", "localizer_summary", "options", "photos_experiment",
+           "feature_rich_comparison", "localizer_summary", "options", "photos_experiment", "photos_summary",
            "point_cloud", "run_experiment", "sfm_results_table", "timing_study", "training_set",
            "video_experiment"]
 
@@ -266,6 +266,29 @@ def sfm_results_table(runs: Mapping[str, tuple[str, SfmStats | None]]) -> pd.Dat
             "points (thesis)": t.get("points", math.nan),
         })
     return pd.DataFrame(rows)
+
+
+def photos_summary(plain: Experiment, rich: Experiment, within_cm: float = 5.0) -> str:
+    """Chapter 0.3's finding in words, from the runs: how many photos of each room registered,
+    in how many models, and how far their labels are from the truth (median over the registered
+    photos, after the consensus Sim(3)); a reconstruction with fewer than 80 % of the photos or
+    labels more than ``within_cm`` off counts as failed."""
+
+    def part(exp: Experiment) -> tuple[str, bool]:
+        st, acc = exp.stats, exp.accuracy or {}
+        cm = acc.get("median_position_cm_registered", math.inf)
+        deg = acc.get("median_rotation_deg_registered", math.inf)
+        failed = st.registered_fraction < 0.8 or not cm <= within_cm
+        labels = f"labels {cm:.3g} cm / {deg:.2g}° from the truth" if math.isfinite(cm) else "no labels"
+        return (f"registered {st.n_registered} of {st.n_images} photos in {st.n_models} model(s), "
+                f"{labels}"), failed
+
+    p_text, p_failed = part(plain)
+    r_text, r_failed = part(rich)
+    verdict = ("a failed reconstruction, as in the thesis" if p_failed else
+               "a usable reconstruction — the thesis' plain room failed, ours did **not**")
+    return (f"At this profile the plain room {p_text}: {verdict}. The rich room photographed the "
+            f"same way {r_text}" + (" (it failed too)." if r_failed else "."))
 
 
 def point_cloud(exp: Experiment) -> Path | None:
