@@ -101,3 +101,20 @@ def test_failing_notebook_names_itself_and_the_cell(tmp_path):
         book.execute_notebook(src, out, {"profile": "smoke"})
     assert not out.exists()  # nothing half-written where the book reads chapters
     assert (tmp_path / "book" / "_build" / "failed" / "broken.ipynb").is_file()
+
+
+def test_no_typed_results_in_any_chapter():
+    # every number of ours in a chapter is a cell's output; markdown quotes only the thesis
+    offending = [line for nb in sorted((ROOT / "notebooks").glob("*.ipynb"))
+                 for line in book.typed_results(nb)]
+    assert not offending, "results typed into markdown:\n" + "\n".join(offending)
+
+
+def test_typed_results_catches_a_typed_number_and_spares_the_thesis(tmp_path):
+    nb = {"cells": [{"cell_type": "markdown", "source": [
+        "Our network reaches 0.31 m on Chess. The thesis reports 0.32 m / 8.12°.\n\n",
+        "> quoted: 7.04°\n\n", "The table `tab:lossforms` lists 0.37 m. Code `1 m` is not prose."]}]}
+    path = tmp_path / "x.ipynb"
+    path.write_text(json.dumps(nb))
+    found = book.typed_results(path)
+    assert found == ["x.ipynb cell 0: Our network reaches 0.31 m on Chess."]

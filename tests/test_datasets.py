@@ -118,7 +118,7 @@ def test_writers_reject_bad_input(tmp_path):
                                np.array([1.0, 0, 0, 0]))
     with pytest.raises(ValueError, match="both splits"):
         ds.write_7scenes_splits(tmp_path, train=[1], test=[])
-    with pytest.raises(ValueError, match="both splits"):
+    with pytest.raises(ValueError, match="two splits"):
         ds.write_7scenes_splits(tmp_path, train=[1, 2], test=[2])
     assert not any(tmp_path.iterdir())
 

@@ -117,3 +117,54 @@ def test_the_photos_summary_says_which_room_failed():
     assert "rich room photographed the same way registered 120 of 120 photos" in text and "failed too" not in text
     text = sfm.photos_summary(exp(118, 1.0), exp(60, 0.2))
     assert "ours did **not**" in text and "(it failed too)" in text
+
+
+def test_against_baselines_and_its_verdict():
+    results = results_frame()
+    baselines = pd.DataFrame({"median_position_m": [2.0, 0.35], "median_rotation_deg": [90.0, 5.0]},
+                             index=["mean training pose", "retrieval (nearest image)"])
+    comparison = stats.against_baselines(results, baselines, ["6"])
+    assert len(comparison) == 4  # 2 baselines × 2 metrics
+    row = comparison.set_index(["baseline", "metric"]).loc[("mean training pose", "median_position_m")]
+    assert row.mean_difference == pytest.approx(np.mean([0.30, 0.32, 0.29]) - 2.0)
+    text = stats.baseline_verdict(comparison)
+    # ID 6 beats the mean pose in both errors but is worse than retrieval in rotation (7–9° vs 5°)
+    assert "beats mean training pose in both errors, but not retrieval (nearest image)" in text
+
+
+def test_grid_verdicts_compare_each_cell_with_its_centre():
+    rows = []
+    for seed in range(3):
+        rows.append({"cell": "ID 6", "loss_id": "6", "seed": seed, "median_position_m": 0.30 + 0.01 * seed,
+                     "median_rotation_deg": 7.0 + seed})
+        rows.append({"cell": "ID 7", "loss_id": "7", "seed": seed, "median_position_m": 0.50 + 0.01 * seed,
+                     "median_rotation_deg": 7.0 + seed + 0.1 * (seed - 1)})
+    cells = ex.grid_verdicts(pd.DataFrame(rows))
+    verdicts = cells.set_index("metric")["verdict"]
+    assert cells["against"].unique().tolist() == ["ID 6"]
+    assert verdicts["median_position_m"] == "worse"
+    assert verdicts["median_rotation_deg"] == "no significant difference"
+    text = ex.grid_summary(cells)
+    assert "1 significantly worse (ID 7)" in text
+
+
+def test_option_verdict_pairs_the_same_seeds():
+    main = results_frame()
+    other = main[main.loss_id == "6"].assign(theta="position")
+    other["median_position_m"] += 0.2
+    text = ex.option_verdict(main, other, "theta", "view", ["6"])
+    assert text.startswith("ID 6: ") and "theta = position is worse" in text
+
+
+@pytest.mark.slow
+def test_parallel_runs_give_the_numbers_of_serial_runs(tmp_path, monkeypatch):
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "serial"))
+    root = tiny_scene(tmp_path / "scene", 4, seed=0)
+    settings = ex.HeadsSettings(iterations=4, batch_size=4, short_side=40, crop=32, head="spatial",
+                                lr=1e-3, lr_schedule="cosine", start_at_mean=True)
+    specs = [ex.RunSpec("0", 0), ex.RunSpec("6", 1)]
+    serial = ex.run_study(root, specs, settings, progress=False, workers=1)
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "parallel"))
+    parallel = ex.run_study(root, specs, settings, progress=False, workers=2)
+    cols = ["median_position_m", "median_rotation_deg"]
+    pd.testing.assert_frame_equal(serial[cols], parallel[cols])

@@ -176,6 +176,34 @@ def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_p
         ft.load_run(out)
 
 
+def test_spatial_head_on_a_float16_map_agrees_with_the_full_model(scene, cache, tmp_path):
+    table = ds.read_dataset(scene)
+    config = tr.TrainConfig(iterations=15, batch_size=4, lr=1e-3, seed=2, device="cpu",
+                            lr_schedule="cosine", weight_decay=1e-4)
+    ckpt = ft.train_heads("efficientnet-lite0", table, 0, config, tmp_path / "run", short_side=SHORT,
+                          crop=CROP, progress=False, head="spatial", start_at_mean=True)
+    model, info = ft.load_run(ckpt)
+    assert info["head"] == "spatial" and info["start_at_mean"] is True
+    taps = ft.extract_features(model, table, "test", SHORT, CROP, progress=False)
+    # the final tap is the unpooled map, cached in float16; the pooled taps stay float32
+    assert taps.taps.features_NC.dtype == torch.float16 and taps.taps.features_NC.ndim == 4
+    assert taps.taps.aux1_NC44.dtype == torch.float32
+    images = ft.pose_dataset(table, "efficientnet-lite0", False, SHORT, CROP, split="test",
+                             cache_dir=cache / "frames")
+    on_images = ev.predict(model, images)
+    on_taps = ev.predict(model, taps)
+    # float16 keeps ~3 significant digits of the map, so the two paths agree to ~1e-3 m
+    np.testing.assert_allclose(on_images[["px_hat", "py_hat", "pz_hat"]].to_numpy(),
+                               on_taps[["px_hat", "py_hat", "pz_hat"]].to_numpy(), atol=5e-3)
+
+
+def test_start_at_mean_sets_every_regressor_to_the_mean_training_pose(lite0):
+    p, q = torch.tensor([1.0, 2.0, 3.0]), torch.tensor([0.0, 1.0, 0.0, 0.0])
+    lite0.heads.start_at(p, q)
+    for head in (lite0.heads.aux1, lite0.heads.aux2, lite0.heads.final):
+        assert torch.equal(head.fc_xyz.bias, p) and torch.equal(head.fc_wpqr.bias, q)
+
+
 # --- the command line ----------------------------------------------------------------------------
 
 

@@ -122,7 +122,7 @@ def test_7scenes_round_trip(tmp_path, monkeypatch):
     table = datasets.read_7scenes(out)
     plan = plan_sequences("heads", "smoke", seed=1)
     assert len(table) == sum(len(i["trajectory"]) for i in plan)
-    assert set(table["split"]) == {"train", "test"}
+    assert set(table["split"]) == {"train", "test", "novel"}  # heads is a 7Scenes stand-in
     first = table[table["sequence"] == "seq-01"].sort_values("image").iloc[0]
     traj = plan[0]["trajectory"]
     assert np.allclose(first[["px", "py", "pz"]].to_numpy(float), traj.p[0], atol=1e-6)

@@ -1,5 +1,7 @@
 """Our dataset-size table beside the thesis' tab:datasetsizes."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -48,3 +50,17 @@ def test_dataset_sizes_puts_ours_beside_the_thesis(tmp_path):
     assert chess.thesis_n_train == 4000
     assert table.n_train.notna().sum() == 1
     assert len(table) == 19
+
+
+_THESIS = sorted((Path(__file__).resolve().parents[2] / "shared" / "thesis").glob("*.txt"))
+
+
+@pytest.mark.skipif(not _THESIS, reason="the thesis text (../shared/thesis) is not beside this checkout")
+def test_thesis_line_citations_hold_the_cited_numbers():
+    from geoloss import thesis
+
+    lines = _THESIS[0].read_text().splitlines()
+    for row in thesis.THESIS_SFM_RESULTS:
+        assert f"${row['registered']}$" in lines[row["line"] - 1], row
+    for row in thesis.THESIS_FEATURE_RICH:
+        assert f"${row['position_m']:.2f}$m" in lines[row["line"] - 1], row

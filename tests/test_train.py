@@ -141,3 +141,80 @@ def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):
     bad.write_bytes(b"\x80\x02 not a checkpoint")
     with pytest.raises(GeolossError, match="checkpoint.pt: not a readable checkpoint"):
         tr.load_checkpoint(bad)
+
+
+def test_cosine_schedule_decays_to_zero_and_is_a_function_of_the_step():
+    config = tr.TrainConfig(iterations=100, lr=1e-3, lr_schedule="cosine")
+    assert config.lr_at(0) == pytest.approx(1e-3)
+    assert config.lr_at(50) == pytest.approx(5e-4)
+    assert config.lr_at(100) == pytest.approx(0.0, abs=1e-12)
+    assert tr.TrainConfig(lr=1e-3).lr_at(99) == 1e-3  # constant: the thesis
+    with pytest.raises(ValueError, match="lr_schedule"):
+        tr.TrainConfig(lr_schedule="step")
+    with pytest.raises(ValueError, match="weight_decay"):
+        tr.TrainConfig(weight_decay=-1.0)
+
+
+def test_resume_is_bit_exact_under_the_cosine_schedule(setup_ns, tmp_path):
+    from dataclasses import replace
+
+    config = replace(setup_ns["CONFIG"], iterations=60, lr_schedule="cosine", weight_decay=1e-3)
+    data = setup_ns["make_data"]()
+
+    class Interrupted:  # fails at step 45: the checkpoint of step 40 is what survives
+        calls = 0
+
+        def __len__(self):
+            return len(data)
+
+        def batch(self, indices, epoch):
+            Interrupted.calls += 1
+            if Interrupted.calls > 45:
+                raise KeyboardInterrupt
+            return data.batch(indices, epoch)
+
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(setup_ns["TinyPoseNet"](), Interrupted(), config, tmp_path / "resumed", progress=False)
+    assert tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["step"] == 40
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True, progress=False)
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "clean", progress=False)
+    a = tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["model"]
+    b = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_learned_weighting_is_saved_and_resumed_bit_exactly(setup_ns, tmp_path):
+    # Geometric PoseNet's s_x, s_q are trained with the model: a resumed run must restore them
+    from dataclasses import replace
+
+    from geoloss.losses import LearnedWeighting
+
+    config = replace(setup_ns["CONFIG"], iterations=60)
+    data = setup_ns["make_data"]()
+
+    class Interrupted:
+        calls = 0
+
+        def __len__(self):
+            return len(data)
+
+        def batch(self, indices, epoch):
+            Interrupted.calls += 1
+            if Interrupted.calls > 45:
+                raise KeyboardInterrupt
+            return data.batch(indices, epoch)
+
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(setup_ns["TinyPoseNet"](), Interrupted(), config, tmp_path / "resumed",
+                 progress=False, loss=LearnedWeighting())
+    resumed_loss, clean_loss = LearnedWeighting(), LearnedWeighting()
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True,
+             progress=False, loss=resumed_loss)
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "clean", progress=False, loss=clean_loss)
+    saved = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["loss"]
+    assert set(saved) == {"s_x", "s_q"} and float(saved["s_q"]) != -3.0  # it learned
+    for name, value in clean_loss.state_dict().items():
+        assert torch.equal(resumed_loss.state_dict()[name], value), name
+    a = tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["model"]
+    b = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -12,6 +12,11 @@ notebooks:
     reduction_ids: ["0", "6"]
     iterations: 30000
     lr: 0.0001
+    backbone: googlenet    # the thesis' PoseNet (ImageNet weights: $GEOLOSS_GOOGLENET_WEIGHTS)
+    head: posenet
+    lr_schedule: constant
+    weight_decay: 0.0
+    start_at_mean: false
   2.2-hyperparameters:
     regime: finetune
     scene: 7scenes/chess
@@ -19,7 +24,12 @@ notebooks:
     scales: [0.5, 2.0]
     iterations: 30000
     lr: 0.0001
+    backbone: googlenet    # the thesis' PoseNet (ImageNet weights: $GEOLOSS_GOOGLENET_WEIGHTS)
+    head: posenet
+    lr_schedule: constant
+    weight_decay: 0.0
+    start_at_mean: false
   0.2-building-photogrammetry: {frames: 200, camera_scale: 0.25, stride: 5}
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
+  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, regime: finetune, backbone: googlenet, head: posenet, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
   scenes: {sfm_frames: 300, sfm_size: 480}   # exhaustive matching: 4x the book's pairs

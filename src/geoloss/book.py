@@ -19,6 +19,7 @@ import argparse
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -137,6 +138,39 @@ def notebook_parameters(profile: str, name: str, layout: BookLayout | None = Non
     """Papermill parameters of notebook ``name`` at ``profile`` (always includes ``profile``)."""
     entry = (load_profile(profile, layout).get("notebooks") or {}).get(name) or {}
     return {"profile": profile, **entry}
+
+
+#: a number with a unit (metres, degrees, seconds, percent, sizes, counted things)
+_RESULT_RE = re.compile(
+    r"(?<![\w.])\d[\d,.]*(?:\s?[–-]\s?\d[\d,.]*)?\s?"
+    r"(?:m|cm|mm|°|deg|s|ms|min|h|%|MiB|MB|GB|px|fps|frames?|photos?|images?|points?)(?![\w])")
+_SENTENCE_RE = re.compile(r"(?<=[.!?])\s+(?=[A-Z*`(\[])")
+
+
+def typed_results(notebook: str | Path) -> list[str]:
+    """Markdown sentences of ``notebook`` that state a number with a unit without marking it
+    as the thesis' — results typed by hand, which go stale at the next run.
+
+    A sentence may quote a number when it names the thesis (the word "thesis", a ``tab:``/
+    ``fig:``/``eq:`` label) or is a blockquote; code spans and math are not prose. Everything
+    else that states one of *our* numbers belongs in a code cell's output. Returns
+    ``"<notebook> cell <i>: <sentence>"`` lines (empty: clean).
+    """
+    path = Path(notebook)
+    cells = json.loads(path.read_text())["cells"]
+    found = []
+    for i, cell in enumerate(cells):
+        if cell["cell_type"] != "markdown":
+            continue
+        text = re.sub(r"\$\$.*?\$\$", " ", "".join(cell["source"]), flags=re.S)
+        for paragraph in re.split(r"\n\s*\n|\n(?=\s*[-*] |#)", text):
+            if paragraph.lstrip().startswith(">"):
+                continue
+            for sentence in _SENTENCE_RE.split(" ".join(paragraph.split())):
+                prose = re.sub(r"\$[^$]*\$|`[^`]*`", " ", sentence)
+                if _RESULT_RE.search(prose) and not re.search(r"thesis|\b(?:tab|fig|eq):", sentence, re.I):
+                    found.append(f"{path.name} cell {i}: {sentence}")
+    return found
 
 
 def chapter_names(layout: BookLayout | None = None) -> list[str]:

@@ -42,6 +42,7 @@ from torch import Tensor, nn
 from geoloss.cache import atomic_write_bytes, cached_dir
 from geoloss.datasets import PoseDataset
 from geoloss.errors import DataError, GeolossError
+from geoloss.geometry import chordal_mean
 from geoloss.models import PoseRegressor, Taps
 from geoloss.models.heads import normalize_quat
 from geoloss.paths import cache_root
@@ -78,6 +79,9 @@ BACKBONES: dict[str, dict[str, Any]] = {
 RUN_INFO = "run.json"
 _FEATURES_VERSION = 1
 _TAP_FILES = ("aux1_NC44.npy", "aux2_NC44.npy", "features_NC.npy")
+#: a spatial head's final map, stored N×H×W×C: loaded as an NCHW view in channels-last memory
+#: order, in which the head's 1×1 convolution is a plain matrix product (~3× faster on a CPU)
+_MAP_FILE = "features_NHWC.npy"
 
 
 # --- models and their input -------------------------------------------------------------------
@@ -167,7 +171,11 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 
 
 def _load_features(folder: Path) -> Features:
-    taps = Taps(*(torch.from_numpy(np.load(folder / f)) for f in _TAP_FILES))
+    if (folder / _MAP_FILE).is_file():
+        final = torch.from_numpy(np.load(folder / _MAP_FILE)).permute(0, 3, 1, 2)
+        taps = Taps(*(torch.from_numpy(np.load(folder / f)) for f in _TAP_FILES[:2]), final)
+    else:
+        taps = Taps(*(torch.from_numpy(np.load(folder / f)) for f in _TAP_FILES))
     return Features(taps, torch.from_numpy(np.load(folder / "p_N3.npy")),
                     torch.from_numpy(np.load(folder / "q_N4.npy")),
                     np.load(folder / "rows_N.npy"), folder)
@@ -209,6 +217,7 @@ def extract_features(
     backbone = model.backbone_name
     pre = preprocessing(backbone)
     base = Path(root) if root is not None else cache_root()
+    spatial = model.heads.spatial
     config = {
         "version": _FEATURES_VERSION,
         "backbone": backbone,
@@ -220,6 +229,9 @@ def extract_features(
         "preprocessing": pre,
         "n_crops": int(n_crops),
         "seed": int(seed) if n_crops > 1 else None,
+        # a spatial head reads the unpooled final map, cached in float16 (62 720 values a frame
+        # for Lite0: 4 000 frames take 0.5 GB instead of 1 GB)
+        "final_map": spatial,
     }
 
     def build(folder: Path) -> None:
@@ -247,13 +259,16 @@ def extract_features(
                     for start in range(0, n, batch_size):
                         idx = range(start, min(start + batch_size, n))
                         x = torch.stack([ds[i][0] for i in idx]).to(device)
-                        for out, t in zip(outputs, model.features(x), strict=True):
-                            out.append(t.float().cpu())
+                        for j, (out, t) in enumerate(zip(outputs, model.features(x), strict=True)):
+                            out.append(t.half().cpu() if spatial and j == 2 else t.float().cpu())
                         bar.update(len(idx))
         finally:
             model.train(was_training)
         for name, out in zip(_TAP_FILES, outputs, strict=True):
-            atomic_write_bytes(folder / name, _npy_bytes(torch.cat(out).numpy()))
+            array = torch.cat(out)
+            if spatial and name == _TAP_FILES[2]:
+                name, array = _MAP_FILE, array.permute(0, 2, 3, 1)
+            atomic_write_bytes(folder / name, _npy_bytes(array.contiguous().numpy()))
         atomic_write_bytes(folder / "p_N3.npy", _npy_bytes(np.tile(centre.p_N3, (n_crops, 1))))
         atomic_write_bytes(folder / "q_N4.npy", _npy_bytes(np.tile(centre.q_N4, (n_crops, 1))))
         atomic_write_bytes(folder / "rows_N.npy",
@@ -363,6 +378,8 @@ def train_heads(
     progress: bool = True,
     root: str | Path | None = None,
     loss: Any = None,
+    head: str = "posenet",
+    start_at_mean: bool = False,
 ) -> Path:
     """Train a model's heads on its frozen backbone's cached features; returns the checkpoint.
 
@@ -370,17 +387,20 @@ def train_heads(
     :class:`~geoloss.models.PoseRegressor` (its heads are trained in place). ``loss_id``
     overrides ``config.loss_id`` (``config`` None: the thesis' :class:`~geoloss.train.TrainConfig`).
     Training-split features come from :func:`extract_features` (``n_crops`` crops per frame);
-    ``out_dir`` gets the trainer's outputs and ``run.json``.
+    ``out_dir`` gets the trainer's outputs and ``run.json``. ``head``: the head kind of a model
+    built from a name. ``start_at_mean``: the regressors start at the mean training pose
+    (:meth:`~geoloss.models.heads.PoseHeads.start_at`; position mean, chordal mean rotation).
     """
     config = config if config is not None else TrainConfig()
     if loss_id is not None:
         config = dataclasses.replace(config, loss_id=loss_id)
     if isinstance(backbone, str):
         model_seed: int | None = int(config.seed)
-        model = build_model(backbone, seed=model_seed)
+        model = build_model(backbone, head=head, seed=model_seed)
     else:
         model, model_seed = backbone, None
     info = {"regime": "heads", "backbone": model.backbone_name, "head": model.head_name,
+            "start_at_mean": bool(start_at_mean),
             "model_seed": model_seed, "weights": weights_fingerprint(model.backbone),
             "dataset": table.attrs.get("root"), "short_side": int(short_side),
             "crop": int(crop), "n_crops": int(n_crops)}
@@ -389,6 +409,9 @@ def train_heads(
     features = extract_features(model, table, "train", short_side, crop, extract_batch_size,
                                 progress, n_crops=n_crops, seed=config.seed, root=root,
                                 device=config.resolved_device())
+    if start_at_mean:
+        model.heads.start_at(features.p_N3.mean(0),
+                             torch.from_numpy(chordal_mean(features.q_N4.numpy())).float())
     return train(HeadModel(model), features.feature_set(), config, out_dir, resume=resume,
                  progress=progress, loss=loss)
 
@@ -405,6 +428,7 @@ def train_finetune(
     resume: bool = False,
     progress: bool = True,
     cache_dir: str | Path | None = None,
+    head: str = "posenet",
 ) -> Path:
     """Train the whole network (backbone and heads) on images with random crops; the checkpoint.
 
@@ -415,7 +439,7 @@ def train_finetune(
     config = config if config is not None else TrainConfig()
     if loss_id is not None:
         config = dataclasses.replace(config, loss_id=loss_id)
-    model = build_model(backbone, freeze_backbone=False, seed=config.seed)
+    model = build_model(backbone, head=head, freeze_backbone=False, seed=config.seed)
     dataset = pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
                               cache_dir=cache_dir, progress=progress)
     info = {"regime": "finetune", "backbone": backbone, "head": model.head_name,

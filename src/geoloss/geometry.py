@@ -29,6 +29,7 @@ __all__ = [
     "FLIP_YZ",
     "Sim3",
     "canonical_quat",
+    "chordal_mean",
     "consensus_sim3",
     "from_rigid3d",
     "from_cambridge",
@@ -79,6 +80,13 @@ def canonical_quat(q: np.ndarray) -> np.ndarray:
     """Unit quaternion with ``w >= 0`` (``q`` and ``-q`` are the same rotation)."""
     q = normalize_quat(q)
     return np.where(q[..., :1] < 0, -q, q)
+
+
+def chordal_mean(q_N4: np.ndarray) -> np.ndarray:
+    """The mean rotation of ``q_N4`` in the chordal sense, as a canonical unit quaternion:
+    the top eigenvector of Σ q qᵀ (sign-invariant, q ≡ −q; weight a row by scaling it by √w)."""
+    _, vectors = np.linalg.eigh(np.asarray(q_N4, np.float64).T @ np.asarray(q_N4, np.float64))
+    return canonical_quat(vectors[:, -1])
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:

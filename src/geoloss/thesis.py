@@ -48,33 +48,33 @@ def dataset_sizes() -> pd.DataFrame:
     )
 
 
-#: The thesis' ``tab:sfmresults`` (thesis lines 731-757): SfM statistics "extracted directly from
+#: The thesis' ``tab:sfmresults`` (thesis lines 729-764): SfM statistics "extracted directly from
 #: SQL databases produced by COLMAP". Matched pairs of row 3 (5.21e6) are ~all 5.40e6 pairs of
 #: 3288 images, so the thesis probably counted every pair with any raw match.
 THESIS_SFM_RESULTS: tuple[dict[str, Any], ...] = (
     {"id": "0", "scene": "WW, full", "registered": 998, "avg_sift": 3149, "matched_pairs": 1.81e4,
-     "avg_matches": 63.06, "points": 1.83e6, "line": 743},
+     "avg_matches": 63.06, "points": 1.83e6, "line": 740},
     {"id": "1a", "scene": "WW, lobby", "registered": 202, "avg_sift": 1925, "matched_pairs": 2.03e4,
-     "avg_matches": 18.91, "points": 1.64e6, "line": 747},
+     "avg_matches": 18.91, "points": 1.64e6, "line": 744},
     {"id": "1b", "scene": "WW, hallway", "registered": 201, "avg_sift": 1459, "matched_pairs": 2.01e4,
-     "avg_matches": 12.60, "points": 2.86e6, "line": 748},
+     "avg_matches": 12.60, "points": 2.86e6, "line": 745},
     {"id": "1c", "scene": "WW, lab", "registered": 283, "avg_sift": 4019, "matched_pairs": 3.99e4,
-     "avg_matches": 16.82, "points": 5.18e6, "line": 749},
+     "avg_matches": 16.82, "points": 5.18e6, "line": 746},
     {"id": "2", "scene": "UWA-lab (plain)", "registered": 3042, "avg_sift": 4524,
-     "matched_pairs": 5.01e6, "avg_matches": 11.27, "points": 3.31e7, "line": 753},
+     "matched_pairs": 5.01e6, "avg_matches": 11.27, "points": 3.31e7, "line": 750},
     {"id": "3", "scene": "UWA-lab (rich)", "registered": 3228, "avg_sift": 1339,
-     "matched_pairs": 5.21e6, "avg_matches": 8.85, "points": 4.51e7, "line": 757},
+     "matched_pairs": 5.21e6, "avg_matches": 8.85, "points": 4.51e7, "line": 754},
 )
 
-#: The thesis' ``tab:featurerichcomp`` (thesis lines 776-789): median errors of networks trained
+#: The thesis' ``tab:featurerichcomp`` (thesis lines 770-795): median errors of networks trained
 #: on the SfM labels of the plain and the rich room.
 THESIS_FEATURE_RICH: tuple[dict[str, Any], ...] = (
     {"scene": "UWA-lab (plain)", "network": "PoseNet (default)", "loss_id": "0",
-     "position_m": 1.27, "rotation_deg": 7.87, "line": 783},
+     "position_m": 1.27, "rotation_deg": 7.87, "line": 780},
     {"scene": "UWA-lab (plain)", "network": "Proposed", "loss_id": "6",
-     "position_m": 1.14, "rotation_deg": 7.90, "line": 784},
+     "position_m": 1.14, "rotation_deg": 7.90, "line": 781},
     {"scene": "UWA-lab (rich)", "network": "PoseNet (default)", "loss_id": "0",
-     "position_m": 0.15, "rotation_deg": 1.17, "line": 788},
+     "position_m": 0.15, "rotation_deg": 1.17, "line": 785},
     {"scene": "UWA-lab (rich)", "network": "Proposed", "loss_id": "6",
-     "position_m": 0.11, "rotation_deg": 0.89, "line": 789},
+     "position_m": 0.11, "rotation_deg": 0.89, "line": 786},
 )

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -38,6 +39,7 @@ from geoloss.errors import GeolossError
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "log.jsonl"
+LR_SCHEDULES = ("constant", "cosine")
 
 
 class BatchSource(Protocol):
@@ -100,13 +102,29 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     device: str = "auto"
+    #: ``"constant"`` (the thesis) or ``"cosine"``: lr·½(1 + cos(π·step/iterations)), decayed to
+    #: 0 at the last step (a function of the step alone, so resuming needs no scheduler state)
+    lr_schedule: str = "constant"
+    #: Adam's L2 penalty on the weights (0 = the thesis)
+    weight_decay: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, "
+                             f"got {self.lr_schedule!r}")
+        if self.weight_decay < 0:
+            raise ValueError(f"TrainConfig.weight_decay must be >= 0, got {self.weight_decay}")
         for name in ("iterations", "batch_size", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of step ``step`` (0-based) under :attr:`lr_schedule`."""
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.iterations))
+        return self.lr
 
     def resolved_device(self) -> torch.device:
         if self.device == "auto":
@@ -134,11 +152,13 @@ def _to(x: Any, device: torch.device) -> Any:
 
 
 def _save_checkpoint(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer,
-                     step: int, config: TrainConfig) -> None:
+                     step: int, config: TrainConfig, loss_fn: Any = None) -> None:
     buffer = io.BytesIO()
     torch.save({
         "step": step,
         "model": model.state_dict(),
+        # a loss with parameters (learned weighting's s_x, s_q) is part of the state to resume
+        "loss": loss_fn.state_dict() if isinstance(loss_fn, nn.Module) else None,
         "optimizer": optimizer.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
@@ -189,7 +209,10 @@ def train(
     if isinstance(loss_fn, nn.Module):
         loss_fn.to(device)
         params += list(loss_fn.parameters())
-    optimizer = torch.optim.Adam(params, lr=config.lr, betas=config.betas, eps=config.eps)
+    # the fused kernel: the same Adam update in one pass over the parameters, ~4× faster than
+    # the per-tensor loop on a CPU (its last-bit rounding differs; runs are deterministic either way)
+    optimizer = torch.optim.Adam(params, lr=config.lr, betas=config.betas, eps=config.eps,
+                                 weight_decay=config.weight_decay, fused=True)
 
     start = 0
     if resume and ckpt_path.exists():
@@ -199,6 +222,8 @@ def train(
         if json.dumps(saved, sort_keys=True, default=str) != json.dumps(wanted, sort_keys=True, default=str):
             raise GeolossError(f"{ckpt_path}: was written with another config; not resuming")
         model.load_state_dict(state["model"])
+        if isinstance(loss_fn, nn.Module) and state.get("loss") is not None:
+            loss_fn.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
         if state.get("cuda_rng") is not None and torch.cuda.is_available():
@@ -223,6 +248,8 @@ def train(
                 raise GeolossError(f"{out}: loss became {total.item()} at step {step}")
             optimizer.zero_grad(set_to_none=True)
             total.backward()
+            for group in optimizer.param_groups:
+                group["lr"] = config.lr_at(step)
             optimizer.step()
             record = {"step": step, "epoch": epoch, "loss": total.item()}
             record.update({k: float(v.detach()) for k, v in terms.items()})
@@ -232,9 +259,9 @@ def train(
             done = step + 1
             if done % config.checkpoint_every == 0 or done == config.iterations:
                 log.flush()
-                _save_checkpoint(ckpt_path, model, optimizer, done, config)
+                _save_checkpoint(ckpt_path, model, optimizer, done, config, loss_fn)
     if start >= config.iterations and not ckpt_path.exists():
-        _save_checkpoint(ckpt_path, model, optimizer, start, config)
+        _save_checkpoint(ckpt_path, model, optimizer, start, config, loss_fn)
     return ckpt_path
 
 

@@ -11,7 +11,6 @@ from geoloss import geometry
 from geoloss.cache import atomic_write_bytes
 from geoloss.datasets.table import (
     QUAT_NORM_TOL,
-    SPLITS,
     parse_floats,
     poses_of,
     table_from_poses,
@@ -98,11 +97,12 @@ def write_cambridge(root: str | Path, table: pd.DataFrame) -> Path:
 
     Images under ``root`` are referenced by their relative path; others are copied to
     ``root/<sequence>/<file name>`` (``root/images/`` without a sequence). Both splits must have
-    rows. Files are written atomically.
+    rows; the layout has no ``novel`` split (such rows are left out). Files are written atomically.
     """
     root = Path(root)
     root_abs = root.absolute()
-    lines: dict[str, list[str]] = {s: [] for s in SPLITS}
+    lines: dict[str, list[str]] = {s: [] for s in SPLIT_FILES}
+    table = table[table["split"].isin(list(SPLIT_FILES))]
     p, q = poses_of(table)
     xyz, wpqr = geometry.to_cambridge(p, q) if len(table) else (p, q)
     used: dict[str, str] = {}
@@ -121,7 +121,7 @@ def write_cambridge(root: str | Path, table: pd.DataFrame) -> Path:
                             path=src)
         nums = " ".join(f"{v:.10g}" for v in (*xyz[i], *wpqr[i]))
         lines[row.split].append(f"{rel} {nums}\n")
-    for split in SPLITS:
+    for split in SPLIT_FILES:
         if not lines[split]:
             raise ValueError(f"the table has no {split} rows")
     for split, name in SPLIT_FILES.items():

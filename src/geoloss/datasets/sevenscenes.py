@@ -36,6 +36,8 @@ SEVEN_SCENES_URL = (
 DEPTH_INVALID = (0, 65535)
 
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+#: geoloss' extension of the layout: test sequences on paths no training sequence went (optional)
+NOVEL_SPLIT_FILE = "NovelSplit.txt"
 _FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|pose\.txt|depth\.png)$")
 _SEQ_LINE_RE = re.compile(r"^(?:sequence|seq-?)(\d+)$", re.IGNORECASE)
 
@@ -127,8 +129,10 @@ def read_7scenes(root: str | Path, validate: bool = True, decode: bool = False) 
 
     ``root/TrainSplit.txt`` and ``root/TestSplit.txt`` list ``sequenceN`` → folder ``seq-0N``
     holding ``frame-XXXXXX.color.png``, ``.pose.txt`` (4×4 camera-to-world, OpenCV axes) and
-    optionally ``.depth.png`` (uint16 mm). ``validate`` opens every image header (missing, corrupt,
-    mixed sizes); ``decode`` fully decodes them (slow).
+    optionally ``.depth.png`` (uint16 mm). An optional ``NovelSplit.txt`` (the synthetic suite's
+    second test split: paths no training sequence went) gives the split ``"novel"``.
+    ``validate`` opens every image header (missing, corrupt, mixed sizes); ``decode`` fully
+    decodes them (slow).
     """
     root = Path(root)
     if not root.is_dir():
@@ -140,7 +144,10 @@ def read_7scenes(root: str | Path, validate: bool = True, decode: bool = False) 
     seqs: list[str] = []
     splits: list[str] = []
     seen: dict[str, str] = {}
-    for split, name in SPLIT_FILES.items():
+    files = dict(SPLIT_FILES)
+    if (root / NOVEL_SPLIT_FILE).is_file():
+        files["novel"] = NOVEL_SPLIT_FILE
+    for split, name in files.items():
         split_path = root / name
         for folder, line in _read_7scenes_split(split_path):
             if folder in seen:
@@ -232,19 +239,25 @@ def write_7scenes_frame(
     return atomic_write_bytes(f"{stem}.color.png", _png_bytes(rgb))
 
 
-def write_7scenes_splits(root: str | Path, train: list[int], test: list[int]) -> None:
-    """Write ``root/TrainSplit.txt`` and ``TestSplit.txt`` (lines ``sequenceN``), atomically.
+def write_7scenes_splits(root: str | Path, train: list[int], test: list[int],
+                         novel: list[int] | None = None) -> None:
+    """Write ``root/TrainSplit.txt`` and ``TestSplit.txt`` (lines ``sequenceN``), and with
+    ``novel`` sequences ``NovelSplit.txt``, atomically.
 
-    Both lists must be non-empty and disjoint (the reader rejects anything else).
+    ``train`` and ``test`` must be non-empty and all lists disjoint (the reader rejects anything
+    else).
     """
-    train, test = [int(s) for s in train], [int(s) for s in test]
-    if not train or not test:
+    lists = {"train": [int(s) for s in train], "test": [int(s) for s in test],
+             "novel": [int(s) for s in novel or []]}
+    if not lists["train"] or not lists["test"]:
         raise ValueError("both splits need at least one sequence")
-    if set(train) & set(test):
-        raise ValueError(f"sequences in both splits: {sorted(set(train) & set(test))}")
-    for split, seqs in (("train", train), ("test", test)):
-        text = "".join(f"sequence{s}\n" for s in seqs)
-        atomic_write_bytes(Path(root) / SPLIT_FILES[split], text.encode())
+    every = [s for seqs in lists.values() for s in seqs]
+    if len(set(every)) != len(every):
+        raise ValueError(f"sequences in two splits: {sorted({s for s in every if every.count(s) > 1})}")
+    files = {**SPLIT_FILES, "novel": NOVEL_SPLIT_FILE}
+    for split, seqs in lists.items():
+        if seqs:
+            atomic_write_bytes(Path(root) / files[split], "".join(f"sequence{s}\n" for s in seqs).encode())
 
 
 def read(path: Path, validate: bool = True, decode: bool = False) -> pd.DataFrame:

@@ -38,7 +38,8 @@ __all__ = ["POSE_COLUMNS", "QUAT_NORM_TOL", "SPLITS", "TABLE_COLUMNS", "check_im
 POSE_COLUMNS: tuple[str, ...] = ("px", "py", "pz", "qw", "qx", "qy", "qz")
 #: every column of the table, in order
 TABLE_COLUMNS: tuple[str, ...] = ("image", "sequence", "split", *POSE_COLUMNS, "depth")
-SPLITS = ("train", "test")
+#: ``novel``: a second test split of test sequences on paths no training sequence went (the suite)
+SPLITS = ("train", "test", "novel")
 #: largest accepted deviation of a Cambridge/COLMAP quaternion's norm from 1
 QUAT_NORM_TOL = 1e-2
 
@@ -73,7 +74,7 @@ def table_from_poses(
         raise ValueError("sequence, split and depth must have one entry per image")
     bad = sorted(set(splits) - set(SPLITS))
     if bad:
-        raise ValueError(f"split must be 'train' or 'test', got {bad}")
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {bad}")
     data: dict[str, Any] = {
         "image": [os.path.abspath(x) for x in images],
         "sequence": seqs,
@@ -98,7 +99,7 @@ def summarize(table: pd.DataFrame) -> dict[str, Any]:
     """Summary of a table, as in the thesis' dataset-size table.
 
     ``extent_m`` = ``max - min`` of the camera centres per axis (x, y, z) in metres; also
-    ``n_frames``, ``n_train``, ``n_test``, ``n_sequences`` and, where the reader recorded them,
+    ``n_frames``, ``n_train``, ``n_test``, ``n_novel``, ``n_sequences`` and, where the reader recorded them,
     ``layout`` and ``image_size`` (width, height in pixels).
     """
     p, _ = poses_of(table)
@@ -107,6 +108,7 @@ def summarize(table: pd.DataFrame) -> dict[str, Any]:
         "n_frames": int(len(table)),
         "n_train": int((table["split"] == "train").sum()),
         "n_test": int((table["split"] == "test").sum()),
+        "n_novel": int((table["split"] == "novel").sum()),
         "n_sequences": int(table["sequence"].nunique()),
         "extent_m": tuple(float(e) for e in extent),
     }

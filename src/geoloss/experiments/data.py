@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import pandas as pd
 
-from geoloss import datasets
+from geoloss import baselines, datasets, evaluate
 from geoloss.errors import DataError
 from geoloss.paths import data_root
 from geoloss.scenes import suite
 
-__all__ = ["data_root", "present_datasets", "render_suite", "resolve_dataset"]
+__all__ = ["data_root", "has_split", "present_datasets", "render_suite", "resolve_dataset", "split_difficulty"]
 
 
 def present_datasets(root: str | Path | None = None) -> pd.DataFrame:
@@ -46,3 +46,36 @@ def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0
     names = list(names) if names is not None else list(suite.SCENES)
     return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
             for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}
+
+
+def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
+                     progress: bool = True) -> pd.DataFrame:
+    """How hard each dataset's test split is, before any network is trained: per dataset and
+    test split (``test``, and ``novel`` where there is one) the frames, the **pose oracle** (the
+    nearest training pose to each test pose, :func:`geoloss.baselines.pose_oracle`: a regressor
+    that interpolates between training poses has little chance below it) and, with
+    ``retrieval``, nearest-image **retrieval** by the frozen EfficientNet-Lite0's pooled
+    features (median position m / rotation °)."""
+    from tqdm.auto import tqdm
+
+    rows = []
+    for name, folder in tqdm(list(folders.items()), desc="splits", unit="dataset", disable=not progress):
+        table = datasets.read_dataset(folder)
+        for split in ("test", "novel"):
+            if not (table["split"] == split).any():
+                continue
+            oracle = evaluate.summary(baselines.pose_oracle(table, split))
+            row = {"dataset": name, "split": split, "train frames": int((table["split"] == "train").sum()),
+                   "test frames": int((table["split"] == split).sum()),
+                   "oracle m": oracle["median_position_m"], "oracle °": oracle["median_rotation_deg"]}
+            if retrieval:
+                found = evaluate.summary(baselines.descriptor_retrieval(table, split))
+                row.update({"retrieval m": found["median_position_m"],
+                            "retrieval °": found["median_rotation_deg"]})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def has_split(dataset: str | Path, split: str) -> bool:
+    """Whether the dataset at ``dataset`` has frames in ``split`` (e.g. the suite's ``novel``)."""
+    return bool((datasets.read_dataset(dataset)["split"] == split).any())

@@ -19,14 +19,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from geoloss import datasets, evaluate, features, losses
+from geoloss import baselines, datasets, evaluate, features, losses
 from geoloss.cache import cached_dir, stat_fingerprint
 from geoloss.experiments.stats import aggregate
 from geoloss.losses import BETA, OMEGA, formulation_table
 from geoloss.train import TrainConfig
 
-__all__ = ["HeadsSettings", "RunSpec", "compare_option", "formulation_table", "hyperparameter_grid", "iterations",
-           "mean_pose_baseline", "pooled_errors", "run_errors", "run_heads", "run_study", "with_thesis"]
+__all__ = ["HeadsSettings", "RunSpec", "baseline_table", "compare_option", "formulation_table", "grid_summary", "grid_verdicts", "hyperparameter_grid", "iterations",
+           "mean_pose_baseline", "option_verdict", "pooled_errors", "results_with_baselines", "study_summary", "run_errors", "run_heads", "run_study", "with_thesis"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,14 @@ class HeadsSettings:
     short_side: int = 256
     crop: int = 224
     n_crops: int = 1
+    #: the final regressor (:data:`geoloss.models.HEADS`): ``"posenet"`` on the pooled features
+    #: (the thesis), ``"spatial"`` on the unpooled 7×7 map (the CPU regime that localises)
+    head: str = "posenet"
+    #: ``"constant"`` (the thesis) or ``"cosine"`` decay to 0 (:class:`~geoloss.train.TrainConfig`)
+    lr_schedule: str = "constant"
+    weight_decay: float = 0.0
+    #: start the regressors at the mean training pose (heads regime)
+    start_at_mean: bool = False
 
 
 @dataclass(frozen=True)
@@ -83,64 +91,142 @@ def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = Head
 
     The folder holds ``errors.csv`` (per test frame: position_error_m, rotation_error_deg,
     failed), ``summary.json`` (:func:`geoloss.evaluate.summary` plus the run's spec) and the
-    trainer's ``log.jsonl``.
+    trainer's ``log.jsonl``; a dataset with a ``novel`` split (the suite's second test split,
+    paths no training sequence went) also gets ``errors_novel.csv`` and ``novel_*`` statistics.
     """
     table = _table(dataset)
-    config = {"images": _images_fingerprint(table), "spec": asdict(spec),
-              "settings": asdict(settings), "version": 1}
+    config, name = _run_key(dataset, spec, settings)
+    splits = ["test"] + (["novel"] if (table["split"] == "novel").any() else [])
 
     def build(folder: Path) -> None:
+        import time
+
         import torch
 
+        started = time.perf_counter()
         train_config = TrainConfig(
             loss_id=spec.loss_id, loss_options=dict(spec.options), iterations=iterations(spec, settings),
             batch_size=settings.batch_size, lr=settings.lr, seed=spec.seed,
-            checkpoint_every=iterations(spec, settings), device="cpu")
+            checkpoint_every=iterations(spec, settings), device="cpu",
+            lr_schedule=settings.lr_schedule, weight_decay=settings.weight_decay)
         if settings.regime == "finetune":
             train_config = replace(train_config, device="auto")
             checkpoint = features.train_finetune(settings.backbone, table, None, train_config, folder,
-                                        short_side=settings.short_side, crop=settings.crop,
-                                        progress=progress)
+                                                 short_side=settings.short_side, crop=settings.crop,
+                                                 progress=progress, head=settings.head)
             model, _ = features.load_run(checkpoint)
-            test = features.pose_dataset(table, settings.backbone, False, settings.short_side,
-                                         settings.crop)
-            with torch.no_grad():
-                predictions = evaluate.predict(model.eval(), test)
+            model.eval()
+
+            def predict(split: str) -> pd.DataFrame:
+                data = features.pose_dataset(table, settings.backbone, False, settings.short_side,
+                                             settings.crop, split=split)
+                with torch.no_grad():
+                    return evaluate.predict(model, data)
         elif settings.regime == "heads":
-            model = features.build_model(settings.backbone, seed=spec.seed)
+            model = features.build_model(settings.backbone, head=settings.head, seed=spec.seed)
             checkpoint = features.train_heads(
                 model, table, None, train_config, folder, short_side=settings.short_side,
-                crop=settings.crop, n_crops=settings.n_crops, progress=progress)
-            test = features.extract_features(model, table, "test", settings.short_side,
-                                             settings.crop, progress=progress)
-            with torch.no_grad():
-                predictions = evaluate.predict(features.HeadModel(model).eval(), test)
+                crop=settings.crop, n_crops=settings.n_crops, progress=progress,
+                start_at_mean=settings.start_at_mean)
+            heads = features.HeadModel(model).eval()
+
+            def predict(split: str) -> pd.DataFrame:
+                data = features.extract_features(model, table, split, settings.short_side,
+                                                 settings.crop, progress=progress)
+                with torch.no_grad():
+                    return evaluate.predict(heads, data)
         else:
             raise ValueError(f"regime must be 'heads' or 'finetune', got {settings.regime!r}")
-        predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
-            folder / "errors.csv", index=False)
-        summary = evaluate.summary(predictions).to_dict()
+        summary: dict[str, Any] = {"train_seconds": time.perf_counter() - started}
+        for split in splits:
+            predictions = predict(split)
+            suffix = "" if split == "test" else f"_{split}"
+            predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
+                folder / f"errors{suffix}.csv", index=False)
+            prefix = "" if split == "test" else f"{split}_"
+            summary.update({f"{prefix}{k}": v for k, v in evaluate.summary(predictions).to_dict().items()})
         summary.update({"loss_id": spec.loss_id, "seed": spec.seed, **dict(spec.options)})
         (folder / "summary.json").write_text(json.dumps(summary, indent=1))
         Path(checkpoint).unlink(missing_ok=True)  # the weights are not needed again
 
-    name = f"{Path(dataset).name}-loss{spec.loss_id.replace('*', 'star')}-seed{spec.seed}"
     return cached_dir("loss-runs", config, build, name=name)
 
 
+def _run_key(dataset: str | Path, spec: RunSpec, settings: HeadsSettings) -> tuple[dict, str]:
+    table = _table(dataset)
+    config = {"images": _images_fingerprint(table), "spec": asdict(spec),
+              "settings": asdict(settings), "version": 3}
+    name = f"{Path(dataset).name}-loss{spec.loss_id.replace('*', 'star')}-seed{spec.seed}"
+    return config, name
+
+
+def _prepare_features(dataset: str | Path, settings: HeadsSettings, progress: bool) -> None:
+    """Extract the frozen backbone's features of every split once, before parallel runs (which
+    would otherwise all extract the same features at the same time)."""
+    if settings.regime != "heads":
+        return
+    table = _table(dataset)
+    model = features.build_model(settings.backbone, head=settings.head)
+    features.extract_features(model, table, "train", settings.short_side, settings.crop,
+                              progress=progress, n_crops=settings.n_crops, seed=0)
+    for split in ("test", "novel"):
+        if (table["split"] == split).any():
+            features.extract_features(model, table, split, settings.short_side, settings.crop,
+                                      progress=progress)
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core per worker process
+
+
+def _run_folder(args: tuple) -> str:
+    return str(run_heads(*args))
+
+
 def run_study(dataset: str | Path, specs: Iterable[RunSpec],
-              settings: HeadsSettings = HeadsSettings(), progress: bool = True) -> pd.DataFrame:
+              settings: HeadsSettings = HeadsSettings(), progress: bool = True,
+              workers: int | None = None) -> pd.DataFrame:
     """Every run of ``specs`` (cached ones are read, not retrained) → one row per run.
 
     Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the spec's label
-    without the seed) and ``folder``.
+    without the seed) and ``folder``. ``workers``: processes training the uncached runs at once
+    (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core; results do not depend on it, since
+    every run is seeded on its own and its features come from the shared cache).
     """
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
     from tqdm.auto import tqdm
 
+    from geoloss.cache import is_cached
+
     specs = list(specs)
+    workers = int(workers or os.environ.get("GEOLOSS_WORKERS") or 1)
+    todo = []
+    for spec in specs:
+        config, name = _run_key(dataset, spec, settings)
+        if not is_cached("loss-runs", config, name=name):
+            todo.append(spec)
+    with tqdm(total=len(specs), desc="runs", unit="run", disable=not progress) as bar:
+        bar.update(len(specs) - len(todo))
+        if workers > 1 and len(todo) > 1:
+            _prepare_features(dataset, settings, progress=False)
+            with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                     initializer=_worker_init) as pool:
+                jobs = [pool.submit(_run_folder, (str(dataset), spec, settings)) for spec in todo]
+                for job in jobs:
+                    job.result()  # a failed run raises here, after the others were submitted
+                    bar.update(1)
+        else:
+            for spec in todo:
+                run_heads(dataset, spec, settings)
+                bar.update(1)
     rows = []
-    for spec in tqdm(specs, desc="runs", unit="run", disable=not progress):
-        folder = run_heads(dataset, spec, settings)
+    for spec in specs:
+        folder = run_heads(dataset, spec, settings)  # cached now: reads nothing but the key
         row = json.loads((folder / "summary.json").read_text())
         row["cell"] = spec.label()
         row["folder"] = str(folder)
@@ -188,6 +274,65 @@ def compare_option(default_runs: pd.DataFrame, other_runs: pd.DataFrame, option:
     return out
 
 
+def option_verdict(default_runs: pd.DataFrame, other_runs: pd.DataFrame, option: str,
+                   default: Any, ids: Iterable[str]) -> str:
+    """Per loss ID, the runs with ``option`` changed against the same seeds at ``default``
+    (paired over seeds, :func:`geoloss.experiments.stats.verdict`), as markdown."""
+    from geoloss.experiments.stats import paired_comparison, verdict
+
+    parts = []
+    for loss_id in ids:
+        left = default_runs[default_runs["loss_id"] == loss_id].assign(**{option: str(default)})
+        right = other_runs[other_runs["loss_id"] == loss_id].copy()
+        right[option] = right[option].astype(str)
+        for value in sorted(set(right[option])):
+            both = pd.concat([left, right[right[option] == value]], ignore_index=True)
+            comparison = paired_comparison(both, value, str(default), key=option)
+            parts.append(f"ID {loss_id}: " + verdict(comparison, label=f"{option} = {{}}"))
+    return "\n\n".join(parts)
+
+
+def grid_verdicts(grid: pd.DataFrame) -> pd.DataFrame:
+    """Every cell of a :func:`hyperparameter_grid` study against its centre (the same loss ID
+    without options; IDs 7 and 8 against ID 6), paired over seeds: one row per cell and metric
+    with the mean difference (cell − centre), its 95 % interval and a verdict word."""
+    from geoloss.experiments.stats import paired_comparison
+
+    rows = []
+    for cell, group in grid.groupby("cell", sort=False):
+        loss_id = str(group["loss_id"].iloc[0])
+        centre = "ID 6" if loss_id in ("7", "8") else f"ID {loss_id}"
+        if cell == centre or not (grid["cell"] == centre).any():
+            continue
+        both = grid[grid["cell"].isin([cell, centre])]
+        for row in paired_comparison(both, cell, centre, key="cell").itertuples(index=False):
+            lo, hi = row.mean_difference - row.ci95, row.mean_difference + row.ci95
+            word = ("cannot be judged" if not np.isfinite(row.ci95) else "better" if hi < 0
+                    else "worse" if lo > 0 else "no significant difference")
+            rows.append({"cell": cell, "against": centre, "metric": row.metric,
+                         "mean_difference": row.mean_difference, "ci95": row.ci95,
+                         "n_seeds": row.n_seeds, "verdict": word})
+    return pd.DataFrame(rows)
+
+
+def grid_summary(cells: pd.DataFrame) -> str:
+    """:func:`grid_verdicts` in words: which changed cells are significantly better or worse
+    than their centre, per error (markdown)."""
+    if cells.empty:
+        return "No cell has a centre to compare with at this profile."
+    out = []
+    for metric, what in (("median_position_m", "position"), ("median_rotation_deg", "rotation")):
+        rows = cells[cells["metric"] == metric]
+        better = rows.loc[rows["verdict"] == "better", "cell"].tolist()
+        worse = rows.loc[rows["verdict"] == "worse", "cell"].tolist()
+        out.append(f"**Median {what} error**: of {len(rows)} changed cells, "
+                   f"{len(better)} significantly better than their centre"
+                   + (f" ({', '.join(better)})" if better else "")
+                   + f", {len(worse)} significantly worse" + (f" ({', '.join(worse)})" if worse else "")
+                   + f", {len(rows) - len(better) - len(worse)} not distinguishable from it.")
+    return "\n\n".join(out)
+
+
 def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1.5, 1.8),
                         scales: Iterable[float] = (0.5, 2.0)) -> list[RunSpec]:
     """Experiment 2.2's grid around the proposed loss, one axis at a time (× every seed):
@@ -212,15 +357,96 @@ def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1
     return specs
 
 
-def mean_pose_baseline(dataset: str | Path) -> pd.Series:
-    """What a network that learned nothing would score: every test frame predicted as the mean
-    training pose (mean position; the quaternion of the largest eigenvector of Σ q qᵀ, the
-    chordal mean). Same statistics as :func:`geoloss.evaluate.summary`."""
+def mean_pose_baseline(dataset: str | Path, split: str = "test") -> pd.Series:
+    """What a network that learned nothing would score (:func:`geoloss.baselines.mean_pose`):
+    the statistics of :func:`geoloss.evaluate.summary`."""
+    return evaluate.summary(baselines.mean_pose(_table(dataset), split))
+
+
+def baseline_table(dataset: str | Path, settings: HeadsSettings = HeadsSettings(), split: str = "test",
+                   progress: bool = False) -> pd.DataFrame:
+    """The baselines beside a study (rows): the mean training pose, retrieval by the frozen
+    backbone's pooled features (its nearest training image; the top-5 weighted) and the pose
+    oracle (the nearest training pose: a bound for anything returning a training pose), each
+    with the statistics of :func:`geoloss.evaluate.summary`."""
     table = _table(dataset)
-    p, q = datasets.poses_of(table)
-    train = (table["split"] == "train").to_numpy()
-    _, vectors = np.linalg.eigh(q[train].T @ q[train])
-    n_test = int((~train).sum())
-    p_hat = np.tile(p[train].mean(0), (n_test, 1))
-    q_hat = np.tile(vectors[:, -1], (n_test, 1))
-    return evaluate.summary(evaluate.errors(p_hat, q_hat, p[~train], q[~train]))
+    rows = {
+        "mean training pose": baselines.mean_pose(table, split),
+        "retrieval (nearest image)": baselines.descriptor_retrieval(
+            table, split, settings.backbone, settings.short_side, settings.crop, progress=progress),
+        "retrieval (top-5 weighted)": baselines.descriptor_retrieval(
+            table, split, settings.backbone, settings.short_side, settings.crop, k=5, progress=progress),
+        "pose oracle (nearest training pose)": baselines.pose_oracle(table, split),
+    }
+    return pd.DataFrame({name: evaluate.summary(e) for name, e in rows.items()}).T
+
+
+_BASELINE_ROWS = ("mean training pose", "retrieval (nearest image)", "retrieval (top-5 weighted)",
+                  "pose oracle (nearest training pose)")
+
+
+def results_with_baselines(results: pd.DataFrame, dataset: str | Path, settings: HeadsSettings,
+                           ids: Iterable[str], split: str = "test") -> pd.DataFrame:
+    """The chapters' result table: per loss ID the mean over seeds of the median errors on
+    ``split`` (± the half-width of the 95 % t-interval) and the thesis' Chess medians, then the
+    baselines of :func:`baseline_table` on the same split (a network that learned nothing scores
+    the mean pose; retrieval is what a network must beat to have learned more than a lookup)."""
+    prefix = "" if split == "test" else f"{split}_"
+    metrics = [f"{prefix}median_position_m", f"{prefix}median_rotation_deg"]
+    rows = []
+    for loss_id in ids:
+        group = results[results["loss_id"] == loss_id]
+        if group.empty or metrics[0] not in group:
+            continue
+        (pm, ph), (rm, rh) = (_mean_ci(group[m]) for m in metrics)
+        info = losses.IDS[loss_id]
+        rows.append({"method": f"ID {loss_id}", "median position m": pm, "± m": ph,
+                     "median rotation °": rm, "± °": rh, "seeds": len(group),
+                     "thesis position m": info.chess_median_m,
+                     "thesis rotation °": info.chess_median_deg})
+    base = baseline_table(dataset, settings, split)
+    for name in _BASELINE_ROWS:
+        rows.append({"method": name, "median position m": base.loc[name, "median_position_m"],
+                     "median rotation °": base.loc[name, "median_rotation_deg"]})
+    return pd.DataFrame(rows).set_index("method")
+
+
+def _mean_ci(values: pd.Series) -> tuple[float, float]:
+    """Mean and 95 % half-width of one metric over seeds."""
+    from geoloss.experiments.stats import t_interval
+
+    return t_interval(values)
+
+
+def study_summary(results: pd.DataFrame, dataset: str | Path, settings: HeadsSettings,
+                  default: str = "0", proposed: str = "6") -> str:
+    """The chapter's findings in words, from the runs: whether the networks learned (against
+    the mean pose and retrieval, per seed), how ID ``default`` compares with the thesis'
+    default PoseNet on the real Chess, and how the IDs rank against the thesis' ranking."""
+    from scipy import stats as st
+
+    from geoloss.experiments.stats import against_baselines, baseline_verdict
+
+    base = baseline_table(dataset, settings).loc[["mean training pose", "retrieval (nearest image)"]]
+    ids = [i for i in (default, proposed) if (results["loss_id"] == i).any()]
+    out = [baseline_verdict(against_baselines(results, base, ids))]
+    group = results[results["loss_id"] == default]
+    if len(group):
+        info = losses.IDS[default]
+        pm, rm = group["median_position_m"].mean(), group["median_rotation_deg"].mean()
+        reached = pm <= info.chess_median_m and rm <= info.chess_median_deg
+        out.append(f"ID {default} reaches {pm:.3g} m / {rm:.3g}° (mean of {len(group)} seeds); the "
+                   f"thesis' ID {default} on the real Chess: {info.chess_median_m} m / "
+                   f"{info.chess_median_deg}° — " + ("as good or better." if reached else "not reached."))
+    means = results.groupby("loss_id")[["median_position_m", "median_rotation_deg"]].mean()
+    if len(means) >= 4:
+        thesis_m = [losses.IDS[i].chess_median_m for i in means.index]
+        thesis_deg = [losses.IDS[i].chess_median_deg for i in means.index]
+        rho_m = st.spearmanr(means["median_position_m"], thesis_m).statistic
+        rho_deg = st.spearmanr(means["median_rotation_deg"], thesis_deg).statistic
+        best = means["median_position_m"].idxmin()
+        out.append(f"Ranking the {len(means)} IDs by median error, ours and the thesis' agree with "
+                   f"Spearman ρ = {rho_m:.2f} (position) and {rho_deg:.2f} (rotation); our best "
+                   f"position is ID {best}, the thesis' ID "
+                   f"{min(means.index, key=lambda i: losses.IDS[i].chess_median_m)}.")
+    return "\n\n".join(out)

@@ -44,9 +44,9 @@ from geoloss.photogrammetry import (
 from geoloss.scenes.capture import capture_camera, merge_captures, read_ground_truth, render_capture
 
 __all__ = ["BUILDING_ROWS", "Experiment", "building_experiments", "experiments_table",
-           "feature_rich_comparison", "localizer_summary", "options", "photos_experiment", "photos_summary",
+           "feature_rich_comparison", "feature_rich_verdict", "localizer_summary", "options", "photos_experiment", "photos_summary",
            "point_cloud", "run_experiment", "sfm_results_table", "timing_study", "training_set",
-           "video_experiment"]
+           "video_experiment", "video_summary"]
 
 
 def options(preset: str = "small-frames", **overrides: Any) -> SfmOptions:
@@ -124,25 +124,110 @@ def feature_rich_comparison(datasets_by_scene: Mapping[str, Path | None], seeds:
                             settings: Any) -> pd.DataFrame:
     """``tab:featurerichcomp``: default PoseNet (ID 0) and the proposed loss (ID 6) trained on the
     SfM labels of each room (:func:`training_set`), median test errors against the *true*
-    poses (mean over seeds), beside the thesis'."""
+    poses (mean over seeds ± the half-width of its 95 % t-interval), beside the thesis'; below
+    each room its baselines (mean training pose, retrieval: they show whether anything was
+    learned, :func:`geoloss.experiments.regression.baseline_table`)."""
     rows = []
     for scene, dataset in datasets_by_scene.items():
         for t in thesis.THESIS_FEATURE_RICH:
             if t["scene"] != scene:
                 continue
-            row = {"scene": scene, "network": t["network"], "loss ID": t["loss_id"]}
+            row = {"scene": scene, "method": t["network"], "loss ID": t["loss_id"]}
             if dataset is not None:
                 res = regression.run_study(dataset, [regression.RunSpec(t["loss_id"], s) for s in seeds],
                                             settings, progress=False)
                 agg = aggregate(res, "loss_id").iloc[0]
                 row.update({"median position m": agg["median_position_m_mean"],
+                            "± m": agg["median_position_m_ci95"],
                             "median rotation °": agg["median_rotation_deg_mean"],
+                            "± °": agg["median_rotation_deg_ci95"],
                             "seeds": int(agg["n_seeds"])})
             else:
                 row.update({"median position m": math.nan, "median rotation °": math.nan, "seeds": 0})
             row.update({"thesis position m": t["position_m"], "thesis rotation °": t["rotation_deg"]})
             rows.append(row)
+        if dataset is not None:
+            base = regression.baseline_table(dataset, settings)
+            for name in ("mean training pose", "retrieval (nearest image)"):
+                rows.append({"scene": scene, "method": name, "loss ID": "",
+                             "median position m": base.loc[name, "median_position_m"],
+                             "median rotation °": base.loc[name, "median_rotation_deg"]})
     return pd.DataFrame(rows)
+
+
+def feature_rich_verdict(datasets_by_scene: Mapping[str, Path | None], seeds: Sequence[int],
+                         settings: Any, rich: str = "UWA-lab (rich)",
+                         plain: str = "UWA-lab (plain)") -> str:
+    """The thesis' claim of ``tab:featurerichcomp`` (the rich room's labels train a far better
+    network) judged from the runs: per loss ID, rich − plain per seed with its 95 % interval,
+    and whether each room's network beats its baselines (:func:`baseline_verdict`)."""
+    from geoloss.experiments.stats import against_baselines, baseline_verdict, t_interval
+
+    if datasets_by_scene.get(rich) is None or datasets_by_scene.get(plain) is None:
+        missing = [s for s in (rich, plain) if datasets_by_scene.get(s) is None]
+        return (f"No training set for {', '.join(missing)} (its reconstruction failed), so the "
+                "thesis' comparison cannot be made at this profile.")
+    sentences = []
+    runs = {}
+    for scene in (rich, plain):
+        runs[scene] = regression.run_study(
+            datasets_by_scene[scene], [regression.RunSpec(i, s) for i in ("0", "6") for s in seeds],
+            settings, progress=False)
+        base = regression.baseline_table(datasets_by_scene[scene], settings)
+        base = base.loc[["mean training pose", "retrieval (nearest image)"]]
+        sentences.append(f"*{scene}*: " + baseline_verdict(against_baselines(runs[scene], base, ["0", "6"]))
+                         .replace("\n\n", " "))
+    for loss_id in ("0", "6"):
+        parts = []
+        for metric, unit, what in (("median_position_m", "m", "position"),
+                                   ("median_rotation_deg", "°", "rotation")):
+            r = runs[rich][runs[rich].loss_id == loss_id].set_index("seed")[metric]
+            p = runs[plain][runs[plain].loss_id == loss_id].set_index("seed")[metric]
+            mean, half = t_interval((r - p).dropna())
+            judged = ("cannot be judged (one seed)" if not math.isfinite(half) else
+                      "the rich room is better" if mean + half < 0 else
+                      "the rich room is worse" if mean - half > 0 else "no significant difference")
+            parts.append(f"{what} {mean:+.3g} {unit} (± {half:.2g}): {judged}")
+        sentences.append(f"**ID {loss_id}, rich − plain** over {len(seeds)} seed(s): " + "; ".join(parts) + ".")
+    rich_better = all("rich room is better" in s for s in sentences[-2:])
+    sentences.append("The thesis' claim (rich far better than plain) is "
+                     + ("**reproduced** here." if rich_better else "**not reproduced** here."))
+    return "\n\n".join(sentences)
+
+
+def video_summary(rich: Experiment, plain: Experiment, incremental: Experiment | None = None,
+                  localizer: pd.DataFrame | None = None) -> str:
+    """Chapter 1.1's reconstruction findings in words, from the runs: how much of each room
+    registered and in how many models, how good the registered labels are, and how well the
+    structure-based localiser places the test frames."""
+
+    def registered(exp: Experiment) -> str:
+        st = exp.stats
+        sizes = sorted(st.model_sizes, reverse=True) if st.model_sizes else []
+        largest = f", the largest holding {sizes[0]}" if len(sizes) > 1 else ""
+        return f"{st.n_registered} of {st.n_images} frames in {st.n_models} model(s){largest}"
+
+    def labels(exp: Experiment) -> str:
+        acc = exp.accuracy or {}
+        cm = acc.get("median_position_cm_registered", math.nan)
+        deg = acc.get("median_rotation_deg_registered", math.nan)
+        return f"{cm:.2g} cm / {deg:.2g}°" if math.isfinite(cm) else "no labels"
+
+    out = [f"The rich room registered {registered(rich)}; the plain room {registered(plain)}."]
+    if rich.stats.n_models > 1 or rich.stats.registered_fraction < 0.95:
+        out.append("Short video sequences that film different walls share no view, so no matcher "
+                   "joins them into one model: more or longer sequences are the cure (the "
+                   "thesis filmed 15 overlapping sequences of about 22 s).")
+    text = f"The registered rich-room frames' labels are a median {labels(rich)} from the truth"
+    if incremental is not None:
+        text += f" (COLMAP's incremental mapper on the same frames: {labels(incremental)})"
+    out.append(text + ".")
+    if localizer is not None and len(localizer) and localizer["test frames"].iloc[0] > 0:
+        row = localizer.iloc[0]
+        out.append(f"The structure-based localiser places the {int(row['test frames'])} held-out "
+                   f"test frames a median {row['median cm']:.2g} cm / {row['median °']:.2g}° from "
+                   f"the truth ({100 * row['failed']:.0f} % failed).")
+    return " ".join(out)
 
 
 def experiments_table(experiments_by_label: Mapping[str, Experiment]) -> pd.DataFrame:

@@ -13,7 +13,8 @@ from collections.abc import Iterable
 import numpy as np
 import pandas as pd
 
-__all__ = ["METRICS", "aggregate", "paired_comparison", "t_interval", "verdict"]
+__all__ = ["METRICS", "against_baselines", "aggregate", "baseline_verdict", "paired_comparison",
+           "t_interval", "verdict"]
 
 METRICS = ("median_position_m", "median_rotation_deg")
 
@@ -65,8 +66,9 @@ def paired_comparison(results: pd.DataFrame, a: str, b: str, key: str = "loss_id
     return pd.DataFrame(rows)
 
 
-def verdict(comparison: pd.DataFrame) -> str:
-    """One plain sentence per metric on whether ``a`` beats ``b`` (the interval excludes 0)."""
+def verdict(comparison: pd.DataFrame, label: str = "ID {}") -> str:
+    """One plain sentence per metric on whether ``a`` beats ``b`` (the interval excludes 0);
+    ``label`` formats a compared value (``"ID {}"``: loss IDs; ``"θ = {}"``: an option)."""
     sentences = []
     for row in comparison.itertuples(index=False):
         unit = "m" if row.metric.endswith("_m") else "°"
@@ -75,13 +77,51 @@ def verdict(comparison: pd.DataFrame) -> str:
         if not math.isfinite(row.ci95):
             judgement = "cannot be judged (fewer than two paired seeds)"
         elif hi < 0:
-            judgement = f"ID {row.a} is better"
+            judgement = f"{label.format(row.a)} is better"
         elif lo > 0:
-            judgement = f"ID {row.a} is worse"
+            judgement = f"{label.format(row.a)} is worse"
         else:
             judgement = "no significant difference"
         sentences.append(
-            f"**Median {what} error**, ID {row.a} − ID {row.b}: {row.mean_difference:+.3g} {unit} "
-            f"(95 % CI {lo:+.3g} … {hi:+.3g}; {row.a_wins} of {row.n_seeds} seeds won by "
-            f"ID {row.a}): **{judgement}**.")
+            f"**Median {what} error**, {label.format(row.a)} − {label.format(row.b)}: "
+            f"{row.mean_difference:+.3g} {unit} (95 % CI {lo:+.3g} … {hi:+.3g}; {row.a_wins} of "
+            f"{row.n_seeds} seeds won by {label.format(row.a)}): **{judgement}**.")
+    return "\n\n".join(sentences)
+
+
+def against_baselines(results: pd.DataFrame, baselines: pd.DataFrame, ids: Iterable[str],
+                      key: str = "loss_id", metrics: Iterable[str] = METRICS) -> pd.DataFrame:
+    """Each run group's seeds against each baseline (a fixed number per dataset): the mean of
+    run − baseline over seeds with its 95 % interval, per metric (negative: the network is
+    better). ``baselines``: rows of :func:`geoloss.experiments.regression.baseline_table`."""
+    rows = []
+    for run_id in ids:
+        group = results[results[key] == run_id]
+        for name, base in baselines.iterrows():
+            for metric in metrics:
+                mean, half = t_interval(group[metric] - float(base[metric]))
+                rows.append({key: run_id, "baseline": name, "metric": metric,
+                             "baseline_value": float(base[metric]), "mean_difference": mean,
+                             "ci95": half, "n_seeds": len(group)})
+    return pd.DataFrame(rows)
+
+
+def baseline_verdict(comparison: pd.DataFrame, key: str = "loss_id") -> str:
+    """One sentence per run group: which baselines it beats in both errors (the interval of
+    run − baseline lies below 0 for position and rotation), which it does not."""
+    sentences = []
+    for run_id, group in comparison.groupby(key, sort=False):
+        beaten, not_beaten = [], []
+        for name, rows in group.groupby("baseline", sort=False):
+            upper = rows["mean_difference"] + rows["ci95"].fillna(math.inf)
+            (beaten if bool((upper < 0).all()) else not_beaten).append(name)
+        if not_beaten and not beaten:
+            text = f"beats none of the baselines in both errors ({', '.join(not_beaten)})"
+        elif not_beaten:
+            text = (f"beats {', '.join(beaten)} in both errors, but not "
+                    f"{', '.join(not_beaten)}")
+        else:
+            text = f"beats every baseline in both errors ({', '.join(beaten)})"
+        n = int(group["n_seeds"].iloc[0])
+        sentences.append(f"**ID {run_id}** ({n} seeds, 95 % intervals) {text}.")
     return "\n\n".join(sentences)

@@ -180,16 +180,17 @@ class EfficientNetLite0(nn.Module):
             path = pretrained_weights_path() if pretrained is True else Path(pretrained)
             load_efficientnet_lite0_weights(self, path)
 
-    def taps(self, x_N3HW: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(tap1_NCHW, tap2_NCHW, features_NC)``: stage-4 and stage-5 maps, pooled features."""
+    def taps(self, x_N3HW: Tensor, pool: bool = True) -> tuple[Tensor, Tensor, Tensor]:
+        """``(tap1_NCHW, tap2_NCHW, features_NC)``: stage-4 and stage-5 maps, pooled features
+        (``pool=False``: the head's 1280×7×7 map itself, for a spatial head)."""
         x = self.stem(x_N3HW)
         tapped = []
         for i, block in enumerate(self.blocks):
             x = block(x)
             if i in self.TAP_BLOCKS:
                 tapped.append(x)
-        features_NC = self.head(x).mean(dim=(2, 3))
-        return tapped[0], tapped[1], features_NC
+        features = self.head(x)
+        return tapped[0], tapped[1], features.mean(dim=(2, 3)) if pool else features
 
     def features(self, x_N3HW: Tensor) -> Tensor:
         """Global-average-pooled head features, N×1280."""

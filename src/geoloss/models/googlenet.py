@@ -72,8 +72,9 @@ class GoogLeNet(nn.Module):
         self.inception5a = Inception(832, 256, 160, 320, 32, 128, 128)
         self.inception5b = Inception(832, 384, 192, 384, 48, 128, 128)
 
-    def taps(self, x_N3HW: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(inception4a_N512HW, inception4d_N528HW, features_N1024)``."""
+    def taps(self, x_N3HW: Tensor, pool: bool = True) -> tuple[Tensor, Tensor, Tensor]:
+        """``(inception4a_N512HW, inception4d_N528HW, features_N1024)`` (``pool=False``: the
+        inception-5b map, N×1024×7×7, for a spatial head)."""
         x = self.maxpool1(self.conv1(x_N3HW))
         x = self.maxpool2(self.conv3(self.conv2(x)))
         x = self.maxpool3(self.inception3b(self.inception3a(x)))
@@ -81,7 +82,7 @@ class GoogLeNet(nn.Module):
         tap2 = self.inception4d(self.inception4c(self.inception4b(tap1)))
         x = self.maxpool4(self.inception4e(tap2))
         x = self.inception5b(self.inception5a(x))
-        return tap1, tap2, x.mean(dim=(2, 3))
+        return tap1, tap2, x.mean(dim=(2, 3)) if pool else x
 
     def features(self, x_N3HW: Tensor) -> Tensor:
         """Global-average-pooled inception-5b features, N×1024."""

@@ -25,6 +25,7 @@ __all__ = [
     "LSTMPoseHead",
     "MCPrediction",
     "PoseHeads",
+    "SpatialPoseHead",
     "Taps",
     "mc_sample",
     "normalize_quat",
@@ -112,6 +113,38 @@ class FinalPoseHead(_Regressor):
         return self.regress(self.dropout(x))
 
 
+class SpatialPoseHead(_Regressor):
+    """A final regressor on the backbone's last feature *map* (not its pooled vector).
+
+    1×1 conv to ``reduced`` channels (+BN, ReLU) → flatten ``reduced·H·W`` → dropout → FC
+    ``hidden`` (+ReLU) → dropout → FC 3, FC 4. Global pooling throws away where in the image a
+    feature is, which is most of what a camera pose is; keeping the 7×7 layout (through a cheap
+    channel reduction) lets a small head on frozen features localise far better on a CPU
+    budget. Input ``features_NCHW`` (any float dtype, e.g. a float16 cache; resampled to
+    ``map_hw`` when a crop other than 224 gives another size).
+    """
+
+    #: the backbone output this head reads: the unpooled map
+    spatial = True
+
+    def __init__(self, in_channels: int, map_hw: tuple[int, int] = (7, 7), reduced: int = 32,
+                 hidden: int = 512, dropout: float = 0.3) -> None:
+        super().__init__(hidden)
+        self.map_hw = tuple(map_hw)
+        self.reduce = BasicConv2d(in_channels, reduced, 1)
+        self.input_dropout = MCDropout(dropout)
+        self.fc = nn.Linear(reduced * self.map_hw[0] * self.map_hw[1], hidden)
+        self.dropout = MCDropout(dropout)
+
+    def forward(self, features_NCHW: Tensor) -> tuple[Tensor, Tensor]:
+        x = features_NCHW.to(self.fc.weight.dtype)
+        if tuple(x.shape[-2:]) != self.map_hw:
+            x = F.adaptive_avg_pool2d(x, self.map_hw)
+        x = torch.flatten(self.reduce(x), 1)
+        x = F.relu(self.fc(self.input_dropout(x)))
+        return self.regress(self.dropout(x))
+
+
 class LSTMPoseHead(_Regressor):
     """LSTM PoseNet (Walch et al. 2017) on ``features_NC``.
 
@@ -155,6 +188,21 @@ class PoseHeads(nn.Module):
         self.aux2 = AuxPoseHead(tap_channels[1], aux_dropout)
         self.final = final
         self.feature_dim = feature_dim
+
+    @property
+    def spatial(self) -> bool:
+        """Whether the final regressor reads the unpooled feature map (:class:`SpatialPoseHead`)."""
+        return bool(getattr(self.final, "spatial", False))
+
+    @torch.no_grad()
+    def start_at(self, p_3: Tensor, q_4: Tensor) -> None:
+        """Set every regressor's output bias to the pose (``p_3`` m, ``q_4`` unit): an untrained
+        network then predicts about that pose (e.g. the mean training pose, where a network
+        that learned nothing ends anyway) instead of the origin, so the first steps are spent
+        on the image and not on travelling from (0, 0, 0) to the room."""
+        for head in (self.aux1, self.aux2, self.final):
+            head.fc_xyz.bias.copy_(p_3)
+            head.fc_wpqr.bias.copy_(q_4)
 
     def forward(self, taps: Taps) -> tuple[list[Tensor], list[Tensor]]:
         outputs = [self.aux1(taps.aux1_NC44), self.aux2(taps.aux2_NC44),

@@ -13,12 +13,14 @@ Backbones and their taps (at 224×224 input):
 
 Head kinds (``head=``): ``"posenet"`` (final FC 2048 → dropout → FC 3/4), ``"bayesian"`` (the same
 with a dropout on the features as well, for MC-dropout sampling), ``"lstm"`` (Walch et al.'s LSTM
-head). Every kind keeps PoseNet's two auxiliary regressors, so every model returns three outputs
+head), ``"spatial"`` (:class:`~geoloss.models.heads.SpatialPoseHead`: a small head on the unpooled
+7×7 final map, the CPU regime's default). Every kind keeps PoseNet's two auxiliary regressors, so every model returns three outputs
 and the losses of :mod:`geoloss.losses` apply unchanged.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import torch
@@ -31,6 +33,7 @@ from geoloss.models.heads import (
     LSTMPoseHead,
     MCPrediction,
     PoseHeads,
+    SpatialPoseHead,
     Taps,
     mc_sample,
     normalize_quat,
@@ -40,7 +43,7 @@ from geoloss.models.heads import (
 __all__ = ["BACKBONES", "HEADS", "PoseRegressor"]
 
 BACKBONES = ("googlenet", "efficientnet-lite0")
-HEADS = ("posenet", "bayesian", "lstm")
+HEADS = ("posenet", "bayesian", "lstm", "spatial")
 
 
 def _make_backbone(name: str, pretrained: bool | str | Path | None) -> nn.Module:
@@ -49,6 +52,10 @@ def _make_backbone(name: str, pretrained: bool | str | Path | None) -> nn.Module
             raise ValueError("no GoogLeNet weights ship with geoloss: pass the path of a "
                              "torchvision googlenet state dict, or pretrained=False")
         net = GoogLeNet()
+        if pretrained is None and os.environ.get("GEOLOSS_GOOGLENET_WEIGHTS"):
+            # PoseNet starts from ImageNet (the thesis: Places) weights; none ship here, so a
+            # user points at a torchvision googlenet state dict they downloaded themselves
+            pretrained = os.environ["GEOLOSS_GOOGLENET_WEIGHTS"]
         if isinstance(pretrained, str | Path):
             load_googlenet_weights(net, pretrained)
         return net
@@ -66,6 +73,8 @@ def _make_final_head(head: str, feature_dim: int, dropout: float, fc_dim: int,
         return FinalPoseHead(feature_dim, fc_dim, dropout, feature_dropout=dropout)
     if head == "lstm":
         return LSTMPoseHead(feature_dim, lstm_hidden, fc_dim, dropout=dropout)
+    if head == "spatial":
+        return SpatialPoseHead(feature_dim)
     raise ValueError(f"unknown head {head!r}; known: {', '.join(HEADS)}")
 
 
@@ -75,7 +84,8 @@ class PoseRegressor(nn.Module):
     ``p_hat``/``q_hat`` are lists ``[aux1, aux2, final]`` of N×3 / N×4, returned in training and
     in eval mode (the auxiliary heads cost little); :meth:`predict` gives the final regressor's
     pose with a unit quaternion. ``pretrained``: None = the backbone's default (EfficientNet:
-    the packaged ImageNet weights; GoogLeNet: random init, none ship here), False = random, a
+    the packaged ImageNet weights; GoogLeNet: the state dict at ``$GEOLOSS_GOOGLENET_WEIGHTS``, else
+    random init, none ship here), False = random, a
     path = that weights file. ``freeze_backbone`` keeps the backbone's parameters fixed and its
     BatchNorm statistics in eval mode. Input normalisation: the backbone's (see its module).
     """
@@ -103,8 +113,8 @@ class PoseRegressor(nn.Module):
 
     def features(self, x_N3HW: Tensor) -> Taps:
         """The backbone's output for the heads (what a feature cache stores)."""
-        tap1_NCHW, tap2_NCHW, features_NC = self.backbone.taps(x_N3HW)
-        return Taps(pool_tap(tap1_NCHW), pool_tap(tap2_NCHW), features_NC)
+        tap1_NCHW, tap2_NCHW, features = self.backbone.taps(x_N3HW, pool=not self.heads.spatial)
+        return Taps(pool_tap(tap1_NCHW), pool_tap(tap2_NCHW), features)
 
     def forward(self, x_N3HW: Tensor) -> tuple[list[Tensor], list[Tensor]]:
         return self.heads(self.features(x_N3HW))

@@ -41,7 +41,7 @@ from geoloss.scenes.builders import Room, build_building_floor, build_outdoor, b
 from geoloss.scenes.cameras import Camera, get_camera
 from geoloss.scenes.mesh import Scene
 from geoloss.scenes.render import RenderOptions, render_frames
-from geoloss.scenes.trajectories import Trajectory, handheld, survey
+from geoloss.scenes.trajectories import Trajectory, arc_walk, handheld, survey
 from geoloss.scenes.writers import SevenScenesSink, write_mesh_ply
 
 __all__ = [
@@ -58,7 +58,7 @@ __all__ = [
 ]
 
 #: bump when a change of the scene code changes rendered bytes (invalidates cached renders)
-SCENES_VERSION = 2
+SCENES_VERSION = 3  # 3: 7Scenes-like arc walks and novel paths, unrepeated room surfaces
 
 
 @dataclass(frozen=True)
@@ -76,17 +76,26 @@ class SceneSpec:
     sequences: tuple[int, int] = (1, 1)  # (train, test) sequences at the paper profile
     speed: float = 0.3  # walking speed of the hand-held camera, m/s
     survey_first: bool = True  # the first training sequence is a full-coverage survey
+    #: "7scenes": every sequence an arc walk over the same space, test sequences interleaved
+    #: with the training ones, plus "novel" test sequences on independent paths; "independent":
+    #: independent hand-held paths (the first training one a survey), test sequences after them
+    paths: str = "independent"
 
 
 def _room(name, size, style, richness, ext, n_train, n_test, seqs, **kw) -> SceneSpec:
-    room = dict(size=size, style=style, richness=richness, **kw)
-    return SceneSpec(name, "7scenes", ext, "room", room, "kinect7scenes", n_train, n_test, seqs)
+    # unrepeated wall and floor textures: identical walls facing different ways would make the
+    # rotation ambiguous (and gave SfM false matches in the labs)
+    room = dict(size=size, style=style, richness=richness, unique_surfaces=True, **kw)
+    return SceneSpec(name, "7scenes", ext, "room", room, "kinect7scenes", n_train, n_test, seqs,
+                     survey_first=False, paths="7scenes")
 
 
 def _uni(name, size, style, ext, n_train, n_test, layout="rows", **kw) -> SceneSpec:
+    # the repeated furniture is the point of these rooms (perceptual aliasing); the walls are not
     room = dict(size=size, style=style, richness=0.45, repetition=0.85, layout=layout,
-                windows=2, doors=2, lamps=(3, 2), **kw)
-    return SceneSpec(name, "university", ext, "room", room, "kinect7scenes", n_train, n_test, (2, 1))
+                windows=2, doors=2, lamps=(3, 2), unique_surfaces=True, **kw)
+    return SceneSpec(name, "university", ext, "room", room, "kinect7scenes", n_train, n_test, (2, 1),
+                     survey_first=False, paths="7scenes")
 
 
 def _out(name, extent, layout, n_train, n_test) -> SceneSpec:
@@ -169,28 +178,54 @@ def _split_sizes(total: int, n_seq: int, min_len: int) -> list[int]:
     return base
 
 
+def _interleaved(n_train: int, n_test: int) -> list[str]:
+    """Splits of ``n_train + n_test`` sequences in recording order, the test ones spread among
+    the training ones (4 + 2: train, train, test, train, train, test)."""
+    ranks = [((i + 1) / n_train, 0, "train") for i in range(n_train)]
+    ranks += [((j + 1) / n_test, 1, "test") for j in range(n_test)]
+    return [split for _, _, split in sorted(ranks)]
+
+
 def plan_sequences(name: str, profile: str | Profile, seed: int = 0,
                    scene: Scene | None = None) -> list[dict]:
-    """The sequences to render: ``[{sequence, split, trajectory}]``, numbered from 1.
+    """The sequences to render: ``[{sequence, split, trajectory, region}]``, numbered from 1.
 
+    ``paths="7scenes"`` scenes (the 7Scenes and University stand-ins): every train and test
+    sequence is an :func:`~geoloss.scenes.trajectories.arc_walk` over the same space, the test
+    ones interleaved with the training ones, as in 7Scenes; then as many frames again of
+    ``"novel"`` test sequences on independent hand-held paths that go where no training path
+    went (the harder split). Other scenes: independent hand-held paths (the first training
+    sequence a survey when ``survey_first``), the test sequences after the training ones.
     Each sequence gets its own generator ``default_rng([seed, sequence])``.
     """
     spec, prof = scene_spec(name), get_profile(profile)
     scene = scene or build_scene(name, seed)
     n_tr, n_te = _counts(spec, prof)
-    plan = []
     regions = list(scene.regions.items())
-    k = 0
-    for split, total, n_seq in (("train", n_tr, spec.sequences[0]), ("test", n_te, spec.sequences[1])):
-        for j, length in enumerate(_split_sizes(total, n_seq, prof.min_sequence)):
-            k += 1
-            rng = np.random.default_rng([seed, k])
-            _, region = regions[(k - 1) % len(regions)]
-            if split == "train" and j == 0 and spec.survey_first:
-                traj = survey(region, length, rng)
-            else:
-                traj = handheld(region, length, rng, targets=look_targets_in(scene, region), speed=spec.speed)
-            plan.append({"sequence": k, "split": split, "trajectory": traj, "region": regions[(k - 1) % len(regions)][0]})
+    lengths = {split: _split_sizes(total, n_seq, prof.min_sequence)
+               for split, total, n_seq in (("train", n_tr, spec.sequences[0]), ("test", n_te, spec.sequences[1]))}
+    if spec.paths == "7scenes":
+        order = _interleaved(len(lengths["train"]), len(lengths["test"])) + ["novel"] * len(lengths["test"])
+        lengths["novel"] = list(lengths["test"])
+    elif spec.paths == "independent":
+        order = ["train"] * len(lengths["train"]) + ["test"] * len(lengths["test"])
+    else:
+        raise ValueError(f"unknown paths {spec.paths!r}")
+    taken = dict.fromkeys(lengths, 0)
+    plan = []
+    for k, split in enumerate(order, start=1):
+        length = lengths[split][taken[split]]
+        first = taken["train"] == 0 and split == "train"
+        taken[split] += 1
+        rng = np.random.default_rng([seed, k])
+        region_name, region = regions[(k - 1) % len(regions)]
+        if spec.paths == "7scenes" and split != "novel":
+            traj = arc_walk(region, length, rng, speed=spec.speed)
+        elif first and spec.survey_first:
+            traj = survey(region, length, rng)
+        else:
+            traj = handheld(region, length, rng, targets=look_targets_in(scene, region), speed=spec.speed)
+        plan.append({"sequence": k, "split": split, "trajectory": traj, "region": region_name})
     return plan
 
 
@@ -222,8 +257,8 @@ def _render_into(folder: Path, scene: Scene, camera: Camera, plan: list[dict], s
         it = tqdm(it, total=len(jobs), desc=f"render {scene.name}", unit="frame")
     for _ in it:
         pass
-    write_7scenes_splits(folder, [i["sequence"] for i in plan if i["split"] == "train"],
-                         [i["sequence"] for i in plan if i["split"] == "test"])
+    write_7scenes_splits(folder, *([i["sequence"] for i in plan if i["split"] == split]
+                                   for split in ("train", "test", "novel")))
 
 
 def _meta(name: str, profile: Profile, seed: int, camera: Camera, plan: list[dict]) -> dict:

@@ -13,6 +13,9 @@ moment the shutter opened (``shutter`` of a frame interval earlier).
   round, tilting up and down, so every direction is covered from several positions.
 * :func:`photos` — photos taken one by one: independent random positions, each looking at a
   random point of interest (Experiment 0.3).
+* :func:`arc_walk` — how 7Scenes was filmed: a person walks back and forth in front of one side
+  of a scene, always facing it; every sequence samples the same space, so test sequences lie
+  among the training ones (the 7Scenes-like split of the suite).
 * :func:`orbit` — the capture SfM likes best: a walk along an arc round the room's middle,
   always looking at it, so consecutive frames share most of the view and see it at several
   depths (strong parallax, no close-up of a single plane).
@@ -32,6 +35,7 @@ from geoloss.geometry import look_at, matrix_to_quat, quat_to_matrix, yaw_pitch_
 
 __all__ = [
     "Trajectory",
+    "arc_walk",
     "handheld",
     "orbit",
     "photos",
@@ -157,6 +161,42 @@ def survey(region, n_frames: int, rng: np.random.Generator, turns: float = 2.0,
     p, q = pose_at(s)
     po, qo = pose_at(s_open)
     return Trajectory(p, q, s * duration, "survey", po, qo)
+
+
+def arc_walk(region, n_frames: int, rng: np.random.Generator, arc_deg: float = 180.0,
+             radius: tuple[float, float] = (0.45, 0.95), speed: float = 0.3, fps: float = 50.0,
+             stride: int = 5, shutter: float = 0.5, target_height: float = 1.0,
+             tremor_m: float = 0.004, tremor_deg: float = 0.4) -> Trajectory:
+    """Back and forth along an arc of ``arc_deg`` on the −z side of the region's middle, facing
+    +z: the camera at ``radius`` (a fraction of the half extents, wandering smoothly between the
+    two) and a height wandering within the region, looking at a point that wanders ±0.6 m round
+    the middle (at ``target_height``), walking at ``speed`` m/s, with hand tremor. ``rng`` sets
+    the phase, the wandering and the tremor, so every sequence covers the same space differently.
+    """
+    lo, hi = (np.asarray(a, float) for a in region)
+    c, half = (lo + hi) / 2, (hi - lo) / 2
+    n = int(n_frames)
+    dt = stride / fps
+    t = np.arange(n) * dt
+    t_all = np.concatenate([t, t - shutter / fps])
+    radial = _smooth_noise(rng, t_all, 0.1, 1)[:, 0]
+    lift = _smooth_noise(rng, t_all, 0.15, 1)[:, 0]
+    gaze = _smooth_noise(rng, t_all, 0.2, 3)
+    noise_p = _smooth_noise(rng, t_all, 5.0, 3)
+    noise_r = _smooth_noise(rng, t_all, 4.0, 3)
+    arc = np.radians(arc_deg)
+    length = arc * 0.7 * (half[0] + half[2]) / 2  # about the arc's length, m
+    period = 2 * length / max(speed, 1e-3)  # there and back
+    phase = rng.uniform(0, 2 * np.pi)
+    angle = -np.pi / 2 + arc / 2 * np.sin(2 * np.pi * t_all / period + phase)
+    r = radius[0] + (radius[1] - radius[0]) * (0.5 + 0.5 * np.tanh(radial))
+    p = np.c_[c[0] + r * half[0] * np.cos(angle), c[1] + 0.8 * half[1] * np.tanh(lift),
+              c[2] + r * half[2] * np.sin(angle)] + tremor_m * noise_p
+    target = np.array([c[0], target_height, c[2]]) + 0.6 * np.tanh(gaze) * [1.0, 0.5, 1.0]
+    R = quat_to_matrix(look_at(p, target))
+    jitter = Rotation.from_rotvec(np.radians(tremor_deg) * noise_r).as_matrix()
+    q = matrix_to_quat(R @ jitter)
+    return Trajectory(p[:n], q[:n], t, "arc", p[n:], q[n:])
 
 
 def photos(region, n_frames: int, rng: np.random.Generator,

@@ -1,0 +1,131 @@
+"""Does the CPU regime localise? Median errors of ID 0 and ID 6 beside the baselines, per regime.
+
+    python benchmarks/localise.py [--scene chess] [--frame-scale 0.5] [--seeds 0 1 2]
+                                  [--iterations 1500] [--regimes thesis-heads pooled spatial]
+                                  [--curve 190 375 750 1500] [--workers 2] [--json]
+
+Renders (or reads from the cache) the synthetic stand-in for a 7Scenes scene at ``--frame-scale``
+of the thesis' image counts, extracts the frozen EfficientNet-Lite0 features once, then trains
+ID 0 (PoseNet's default loss) and ID 6 (the proposed loss) for every seed under each regime:
+
+* ``thesis-heads``: PoseNet's pooled-feature final head, Adam 1e-4, constant rate (the thesis'
+  optimiser on a frozen backbone — what the book ran before);
+* ``pooled``: the same head with the CPU regime's optimiser (Adam 1e-3, cosine decay, weight
+  decay 1e-4, regressors started at the mean training pose);
+* ``spatial``: the CPU regime: that optimiser and a final head on the unpooled 7×7 map.
+
+Baselines on the same splits: mean training pose, retrieval by the backbone's pooled descriptor
+(nearest, top-5 weighted) and the pose oracle. ``--curve``: ID 0, seed 0, of the last regime at
+each training budget (a run per budget, since the cosine schedule depends on it) — error against
+training seconds, to show where the learning curve flattens. Runs are the book's cached runs
+(``geoloss.experiments.regression.run_heads``): a budget and regime that match a chapter's
+profile are shared with it. ``--json`` prints ``{"id0_m", "id0_deg", "id6_m", "id6_deg",
+"mean_pose_m", "mean_pose_deg", "retrieval_m", "retrieval_deg", "oracle_m", "oracle_deg",
+"train_seconds", "novel": {...}, "regimes": {...}, "curve": [...]}`` for the last regime.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from geoloss.experiments import data, regression
+
+REGIMES = {
+    "thesis-heads": dict(head="posenet", lr=1e-4, lr_schedule="constant", weight_decay=0.0,
+                         start_at_mean=False),
+    "pooled": dict(head="posenet", lr=1e-3, lr_schedule="cosine", weight_decay=1e-4,
+                   start_at_mean=True),
+    "spatial": dict(head="spatial", lr=1e-3, lr_schedule="cosine", weight_decay=1e-4,
+                    start_at_mean=True),
+}
+_BASE = {"mean_pose": "mean training pose", "retrieval": "retrieval (nearest image)",
+         "retrieval_top5": "retrieval (top-5 weighted)", "oracle": "pose oracle (nearest training pose)"}
+
+
+def _figures(results, dataset, settings, split: str) -> dict:
+    prefix = "" if split == "test" else f"{split}_"
+    out = {}
+    for loss_id in ("0", "6"):
+        group = results[results.loss_id == loss_id]
+        out[f"id{loss_id}_m"] = float(group[f"{prefix}median_position_m"].mean())
+        out[f"id{loss_id}_deg"] = float(group[f"{prefix}median_rotation_deg"].mean())
+        out[f"id{loss_id}_m_per_seed"] = [round(float(v), 4) for v in group[f"{prefix}median_position_m"]]
+        out[f"id{loss_id}_deg_per_seed"] = [round(float(v), 3) for v in group[f"{prefix}median_rotation_deg"]]
+    base = regression.baseline_table(dataset, settings, split)
+    for key, name in _BASE.items():
+        out[f"{key}_m"] = float(base.loc[name, "median_position_m"])
+        out[f"{key}_deg"] = float(base.loc[name, "median_rotation_deg"])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="chess")
+    ap.add_argument("--frame-scale", type=float, default=0.5)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--iterations", type=int, default=1500)
+    ap.add_argument("--batch-size", type=int, default=75)
+    ap.add_argument("--regimes", nargs="+", choices=list(REGIMES), default=list(REGIMES))
+    ap.add_argument("--curve", type=int, nargs="*", default=[])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    args = ap.parse_args()
+
+    t0 = time.perf_counter()
+    dataset = data.resolve_dataset(args.scene, "book", frame_scale=args.frame_scale)
+    prepared_s = time.perf_counter() - t0
+    report: dict = {"scene": args.scene, "frame_scale": args.frame_scale, "seeds": args.seeds,
+                    "iterations": args.iterations, "dataset_seconds": round(prepared_s, 1),
+                    "regimes": {}}
+    specs = [regression.RunSpec(i, s) for i in ("0", "6") for s in args.seeds]
+    for name in args.regimes:
+        settings = regression.HeadsSettings(iterations=args.iterations, batch_size=args.batch_size,
+                                            **REGIMES[name])
+        t = time.perf_counter()
+        regression._prepare_features(dataset, settings, progress=not args.json)
+        features_s = time.perf_counter() - t
+        t = time.perf_counter()
+        results = regression.run_study(dataset, specs, settings, progress=not args.json,
+                                       workers=args.workers)
+        figures = _figures(results, dataset, settings, "test")
+        figures["features_seconds"] = round(features_s, 1)
+        figures["study_seconds"] = round(time.perf_counter() - t, 1)
+        figures["train_seconds"] = round(float(np.mean(results["train_seconds"])), 1)
+        if data.has_split(dataset, "novel"):
+            figures["novel"] = _figures(results, dataset, settings, "novel")
+        report["regimes"][name] = figures
+        if not args.json:
+            print(f"{name}: ID 0 {figures['id0_m']:.3f} m / {figures['id0_deg']:.2f}°, "
+                  f"ID 6 {figures['id6_m']:.3f} m / {figures['id6_deg']:.2f}°, retrieval "
+                  f"{figures['retrieval_m']:.3f} m / {figures['retrieval_deg']:.2f}°, mean pose "
+                  f"{figures['mean_pose_m']:.3f} m / {figures['mean_pose_deg']:.1f}°, oracle "
+                  f"{figures['oracle_m']:.3f} m / {figures['oracle_deg']:.2f}° "
+                  f"({figures['train_seconds']:.0f} s a run)", flush=True)
+    curve = []
+    for budget in args.curve:
+        settings = regression.HeadsSettings(iterations=budget, batch_size=args.batch_size,
+                                            **REGIMES[args.regimes[-1]])
+        run = regression.run_study(dataset, [regression.RunSpec("0", 0)], settings,
+                                   progress=False).iloc[0]
+        point = {"iterations": budget, "train_seconds": round(float(run["train_seconds"]), 1),
+                 "id0_m": float(run["median_position_m"]), "id0_deg": float(run["median_rotation_deg"])}
+        curve.append(point)
+        if not args.json:
+            print(f"curve: {budget} iterations, {point['train_seconds']:.0f} s: "
+                  f"{point['id0_m']:.3f} m / {point['id0_deg']:.2f}°", flush=True)
+    report["curve"] = curve
+    last = report["regimes"][args.regimes[-1]]
+    report.update({k: v for k, v in last.items() if k != "novel"})
+    if "novel" in last:
+        report["novel"] = last["novel"]
+    report["total_seconds"] = round(time.perf_counter() - t0, 1)
+    if args.json:
+        print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
