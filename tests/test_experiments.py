@@ -119,6 +119,28 @@ def test_the_photos_summary_says_which_room_failed():
     assert "ours did **not**" in text and "(it failed too)" in text
 
 
+def test_the_video_summary_states_the_runs_numbers():
+    from geoloss.experiments import sfm
+    from geoloss.photogrammetry import SfmStats
+
+    def exp(registered, models, sizes, cm):
+        stats = SfmStats(n_images=120, n_registered=registered, n_models=models, n_points3D=10,
+                         mean_keypoints=1.0, n_matched_pairs=1, mean_matches_per_pair=1.0, n_raw_pairs=1,
+                         mean_track_length=2.0, mean_reprojection_error=0.5, model_sizes=sizes)
+        return sfm.Experiment(Path("."), Path("."), stats, {"median_position_cm_registered": cm,
+                                                            "median_rotation_deg_registered": 0.9}, None)
+
+    localized = pd.DataFrame([{"test frames": 36, "median cm": 2.1, "median °": 0.8, "failed": 0.0}])
+    text = sfm.video_summary(exp(63, 3, (63, 20, 7), 2.6), exp(90, 1, (90,), 1.0), exp(63, 3, (63,), 1.1),
+                             localized)
+    assert "rich room registered 63 of 120 frames in 3 model(s), the largest holding 63" in text
+    assert "plain room 90 of 120 frames in 1 model(s)" in text
+    assert "Short video sequences" in text  # split into 3 models: the explanation is given
+    assert "2.6 cm / 0.9°" in text and "incremental mapper on the same frames: 1.1 cm" in text
+    assert "36 held-out test frames a median 2.1 cm / 0.8°" in text
+    assert "Short video" not in sfm.video_summary(exp(120, 1, (120,), 0.3), exp(120, 1, (120,), 0.3))
+
+
 def test_against_baselines_and_its_verdict():
     results = results_frame()
     baselines = pd.DataFrame({"median_position_m": [2.0, 0.35], "median_rotation_deg": [90.0, 5.0]},

@@ -146,9 +146,9 @@ def test_head_model_shares_the_heads(lite0):
 
 def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_path):
     table = ds.read_dataset(scene)
-    config = tr.TrainConfig(iterations=25, batch_size=4, lr=1e-3, seed=1, device="cpu")
+    config = tr.TrainConfig(loss_id=6, iterations=25, batch_size=4, lr=1e-3, seed=1, device="cpu")
     out = tmp_path / "run"
-    ckpt = ft.train_heads("efficientnet-lite0", table, 6, config, out, short_side=SHORT,
+    ckpt = ft.train_heads("efficientnet-lite0", table, config, out, short_side=SHORT,
                           crop=CROP, progress=False)
     log = tr.read_log(out)
     assert len(log) == 25 and log["loss"].iloc[-5:].mean() < log["loss"].iloc[:5].mean()
@@ -180,7 +180,7 @@ def test_spatial_head_on_a_float16_map_agrees_with_the_full_model(scene, cache, 
     table = ds.read_dataset(scene)
     config = tr.TrainConfig(iterations=15, batch_size=4, lr=1e-3, seed=2, device="cpu",
                             lr_schedule="cosine", weight_decay=1e-4)
-    ckpt = ft.train_heads("efficientnet-lite0", table, 0, config, tmp_path / "run", short_side=SHORT,
+    ckpt = ft.train_heads("efficientnet-lite0", table, config, tmp_path / "run", short_side=SHORT,
                           crop=CROP, progress=False, head="spatial", start_at_mean=True)
     model, info = ft.load_run(ckpt)
     assert info["head"] == "spatial" and info["start_at_mean"] is True
@@ -216,6 +216,24 @@ def train_args(scene, out, *extra):
     return ["train", str(scene), "--loss", "6", "--iterations", "6", "--batch-size", "3",
             "--short-side", str(SHORT), "--crop", str(CROP), "--checkpoint-every", "2",
             "--seed", "2", "--out", str(out), "--quiet", *extra]
+
+
+def test_cli_trains_the_book_regime_and_its_choices_match_the_registry(scene, cache, tmp_path, geoloss,
+                                                                         capsys):
+    from geoloss import training_cli
+    from geoloss.models.regressor import BACKBONES, HEADS
+
+    assert set(training_cli._HEADS) == set(HEADS) and set(training_cli._BACKBONES) == set(BACKBONES)
+    args = train_args(scene, tmp_path / "run", "--lr", "1e-3", "--head", "spatial", "--lr-schedule",
+                      "cosine", "--weight-decay", "1e-4", "--start-at-mean")
+    assert geoloss(args) == 0
+    info = json.loads((tmp_path / "run" / ft.RUN_INFO).read_text())
+    assert info["head"] == "spatial" and info["start_at_mean"] is True
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["lr_schedule"] == "cosine" and config["weight_decay"] == 1e-4
+    capsys.readouterr()
+    assert geoloss(["evaluate", str(tmp_path / "run"), "--quiet"]) == 0
+    assert "median_position_m" in capsys.readouterr().out
 
 
 @pytest.mark.slow

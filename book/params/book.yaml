@@ -4,20 +4,20 @@
 notebooks:
   datasets: {}
   2.1-loss-formulations:
-    frame_scale: 0.125   # Chess: 500 training / 250 test frames (the suite's book scale is 1/20)
+    frame_scale: 0.25    # Chess: 1000 training / 500 test / 500 novel-path frames (the suite's book scale is 1/20)
     seeds: [0, 1, 2]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
-    theta_ids: ["6", "9"]
+    theta_ids: ["6"]
     reduction_ids: ["0", "6"]
-    iterations: 200
+    iterations: 600      # the CPU regime (spatial head, cosine decay): benchmarks/localise.py's learning curve
     lr: 0.001
   2.2-hyperparameters:
-    frame_scale: 0.125
+    frame_scale: 0.25
     seeds: [0, 1, 2]
     scales: [0.5, 2.0]
-    iterations: 200
+    iterations: 600
     lr: 0.001
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["nonnegative_int", "positive_float", "positive_int"]
+__all__ = ["nonnegative_float", "nonnegative_int", "positive_float", "positive_int"]
 
 
 def positive_int(text: str) -> int:
@@ -45,4 +45,15 @@ def positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"{value} is not a positive number")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number ≥ 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} is not a non-negative number")
     return value

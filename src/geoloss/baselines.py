@@ -78,13 +78,21 @@ def retrieval(train_desc: np.ndarray, test_desc: np.ndarray, p_train: np.ndarray
 
 def descriptor_retrieval(table: pd.DataFrame, split: str = "test", backbone: str = "efficientnet-lite0",
                          short_side: int = 256, crop: int = 224, k: int = 1,
-                         progress: bool = False) -> pd.DataFrame:
+                         progress: bool = False, head: str = "posenet") -> pd.DataFrame:
     """:func:`retrieval` with the pooled ImageNet features of the frozen ``backbone`` as the
-    descriptor (the centre crops the heads regime caches: no extra extraction after training)."""
+    descriptor (the centre crops the heads regime caches: no extra extraction after training).
+    ``head``: whose feature cache to read; a spatial head's cached map is average-pooled, which
+    is the pooled descriptor up to the map's float16 rounding."""
     from geoloss import features  # torch
 
-    model = features.build_model(backbone, seed=0)
-    train = features.extract_features(model, table, "train", short_side, crop, progress=progress)
-    test = features.extract_features(model, table, split, short_side, crop, progress=progress)
-    return retrieval(train.taps.features_NC.numpy(), test.taps.features_NC.numpy(), train.p_N3.numpy(),
-                     train.q_N4.numpy(), test.p_N3.numpy(), test.q_N4.numpy(), k=k)
+    model = features.build_model(backbone, head=head, seed=0)
+
+    def descriptors(split_name: str):
+        f = features.extract_features(model, table, split_name, short_side, crop, progress=progress)
+        desc = f.taps.features_NC
+        desc = desc.float().mean(dim=(2, 3)) if desc.ndim == 4 else desc
+        return desc.numpy(), f.p_N3.numpy(), f.q_N4.numpy()
+
+    d_train, p_train, q_train = descriptors("train")
+    d_test, p_test, q_test = descriptors(split)
+    return retrieval(d_train, d_test, p_train, q_train, p_test, q_test, k=k)

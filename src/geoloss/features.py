@@ -27,7 +27,6 @@ dataset's mean image subtracted (0..255 units; no GoogLeNet weights ship here).
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import io
 import json
@@ -366,7 +365,6 @@ def load_run(checkpoint: str | Path) -> tuple[PoseRegressor, dict[str, Any]]:
 def train_heads(
     backbone: str | PoseRegressor,
     table: pd.DataFrame,
-    loss_id: int | str | None,
     config: TrainConfig | None,
     out_dir: str | Path,
     *,
@@ -384,16 +382,14 @@ def train_heads(
     """Train a model's heads on its frozen backbone's cached features; returns the checkpoint.
 
     ``backbone``: a name (the model is :func:`build_model` with ``config.seed``) or a
-    :class:`~geoloss.models.PoseRegressor` (its heads are trained in place). ``loss_id``
-    overrides ``config.loss_id`` (``config`` None: the thesis' :class:`~geoloss.train.TrainConfig`).
+    :class:`~geoloss.models.PoseRegressor` (its heads are trained in place). The loss is
+    ``config``'s (``config`` None: the thesis' :class:`~geoloss.train.TrainConfig`).
     Training-split features come from :func:`extract_features` (``n_crops`` crops per frame);
     ``out_dir`` gets the trainer's outputs and ``run.json``. ``head``: the head kind of a model
     built from a name. ``start_at_mean``: the regressors start at the mean training pose
     (:meth:`~geoloss.models.heads.PoseHeads.start_at`; position mean, chordal mean rotation).
     """
     config = config if config is not None else TrainConfig()
-    if loss_id is not None:
-        config = dataclasses.replace(config, loss_id=loss_id)
     if isinstance(backbone, str):
         model_seed: int | None = int(config.seed)
         model = build_model(backbone, head=head, seed=model_seed)
@@ -419,7 +415,6 @@ def train_heads(
 def train_finetune(
     backbone: str,
     table: pd.DataFrame,
-    loss_id: int | str | None,
     config: TrainConfig | None,
     out_dir: str | Path,
     *,
@@ -437,8 +432,6 @@ def train_finetune(
     The model is :func:`geoloss.features.build_model` with ``config.seed``, not frozen.
     """
     config = config if config is not None else TrainConfig()
-    if loss_id is not None:
-        config = dataclasses.replace(config, loss_id=loss_id)
     model = build_model(backbone, head=head, freeze_backbone=False, seed=config.seed)
     dataset = pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
                               cache_dir=cache_dir, progress=progress)

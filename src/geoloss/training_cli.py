@@ -22,7 +22,7 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from geoloss.argtypes import nonnegative_int, positive_float, positive_int
+from geoloss.argtypes import nonnegative_float, nonnegative_int, positive_float, positive_int
 from geoloss.datasets import read_dataset
 from geoloss.errors import GeolossError
 from geoloss.paths import data_root
@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 
 __all__ = ["add_subcommand", "default_run_dir"]
 
-_BACKBONES = ("efficientnet-lite0", "googlenet")
+_BACKBONES = ("efficientnet-lite0", "googlenet")  # geoloss.models.BACKBONES, without importing torch
+_HEADS = ("posenet", "spatial", "bayesian", "lstm")  # geoloss.models.HEADS
 
 
 def default_run_dir(dataset: str | Path, regime: str, backbone: str, loss_id: int | str,
@@ -72,7 +73,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     iterations = args.iterations if args.iterations is not None else losses.IDS[args.loss].iterations
     config = TrainConfig(loss_id=args.loss, loss_options=options, iterations=iterations,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         checkpoint_every=args.checkpoint_every, device=args.device)
+                         checkpoint_every=args.checkpoint_every, device=args.device,
+                         lr_schedule=args.lr_schedule, weight_decay=args.weight_decay)
     out = Path(args.out) if args.out else default_run_dir(args.dataset, args.regime,
                                                           args.backbone, args.loss, args.seed)
     if out.exists() and not out.is_dir():
@@ -82,13 +84,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     fresh = not out.exists()
     try:
         if args.regime == "heads":
-            ckpt = ft.train_heads(args.backbone, table, None, config, out, short_side=args.short_side,
+            ckpt = ft.train_heads(args.backbone, table, config, out, short_side=args.short_side,
                                   crop=args.crop, n_crops=args.crops, resume=args.resume,
-                                  progress=progress)
+                                  progress=progress, head=args.head,
+                                  start_at_mean=args.start_at_mean)
         else:
-            ckpt = ft.train_finetune(args.backbone, table, None, config, out,
+            ckpt = ft.train_finetune(args.backbone, table, config, out,
                                      short_side=args.short_side, crop=args.crop, resume=args.resume,
-                                     progress=progress)
+                                     progress=progress, head=args.head)
     except BaseException:
         # a run that failed or was interrupted before its first checkpoint leaves nothing behind
         if fresh and out.is_dir() and not (out / "checkpoint.pt").exists():
@@ -143,6 +146,14 @@ def add_subcommand(subparsers: Any) -> None:
     p.add_argument("--regime", choices=["heads", "finetune"], default="heads",
                    help="heads: frozen backbone, cached features (CPU); finetune: everything")
     p.add_argument("--backbone", choices=list(_BACKBONES), default="efficientnet-lite0")
+    p.add_argument("--head", choices=list(_HEADS), default="posenet",
+                   help="final regressor: posenet (pooled features, the thesis), spatial (7×7 "
+                        "map, two branches: the book's CPU regime), bayesian, lstm")
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+                   help="constant (the thesis) or cosine decay to 0")
+    p.add_argument("--weight-decay", type=nonnegative_float, default=0.0, help="Adam's L2 penalty")
+    p.add_argument("--start-at-mean", action="store_true",
+                   help="heads regime: the regressors start at the mean training pose")
     p.add_argument("--short-side", type=positive_int, default=256, help="resize frames to this (px)")
     p.add_argument("--crop", type=positive_int, default=224,
                    help="square crop fed to the network (px; at most --short-side)")

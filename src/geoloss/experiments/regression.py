@@ -111,7 +111,7 @@ def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = Head
             lr_schedule=settings.lr_schedule, weight_decay=settings.weight_decay)
         if settings.regime == "finetune":
             train_config = replace(train_config, device="auto")
-            checkpoint = features.train_finetune(settings.backbone, table, None, train_config, folder,
+            checkpoint = features.train_finetune(settings.backbone, table, train_config, folder,
                                                  short_side=settings.short_side, crop=settings.crop,
                                                  progress=progress, head=settings.head)
             model, _ = features.load_run(checkpoint)
@@ -125,7 +125,7 @@ def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = Head
         elif settings.regime == "heads":
             model = features.build_model(settings.backbone, head=settings.head, seed=spec.seed)
             checkpoint = features.train_heads(
-                model, table, None, train_config, folder, short_side=settings.short_side,
+                model, table, train_config, folder, short_side=settings.short_side,
                 crop=settings.crop, n_crops=settings.n_crops, progress=progress,
                 start_at_mean=settings.start_at_mean)
             heads = features.HeadModel(model).eval()
@@ -192,8 +192,9 @@ def run_study(dataset: str | Path, specs: Iterable[RunSpec],
 
     Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the spec's label
     without the seed) and ``folder``. ``workers``: processes training the uncached runs at once
-    (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core; results do not depend on it, since
-    every run is seeded on its own and its features come from the shared cache).
+    (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core). Every run is seeded on its own and
+    reads its features from the shared cache, so the numbers do not depend on ``workers`` beyond
+    float rounding (a worker computes with one thread, the serial path with torch's default).
     """
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -370,12 +371,16 @@ def baseline_table(dataset: str | Path, settings: HeadsSettings = HeadsSettings(
     oracle (the nearest training pose: a bound for anything returning a training pose), each
     with the statistics of :func:`geoloss.evaluate.summary`."""
     table = _table(dataset)
+    # the features the study trained on (heads regime): retrieval then extracts nothing new
+    head = settings.head if settings.regime == "heads" else "posenet"
     rows = {
         "mean training pose": baselines.mean_pose(table, split),
         "retrieval (nearest image)": baselines.descriptor_retrieval(
-            table, split, settings.backbone, settings.short_side, settings.crop, progress=progress),
+            table, split, settings.backbone, settings.short_side, settings.crop, progress=progress,
+            head=head),
         "retrieval (top-5 weighted)": baselines.descriptor_retrieval(
-            table, split, settings.backbone, settings.short_side, settings.crop, k=5, progress=progress),
+            table, split, settings.backbone, settings.short_side, settings.crop, k=5, progress=progress,
+            head=head),
         "pose oracle (nearest training pose)": baselines.pose_oracle(table, split),
     }
     return pd.DataFrame({name: evaluate.summary(e) for name, e in rows.items()}).T

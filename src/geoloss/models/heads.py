@@ -113,15 +113,36 @@ class FinalPoseHead(_Regressor):
         return self.regress(self.dropout(x))
 
 
-class SpatialPoseHead(_Regressor):
-    """A final regressor on the backbone's last feature *map* (not its pooled vector).
+class _MapBranch(nn.Module):
+    """1×1 conv to ``reduced`` channels (+BN, ReLU) → flatten → dropout → FC ``hidden`` (+ReLU)
+    → dropout: one branch of :class:`SpatialPoseHead`."""
 
-    1×1 conv to ``reduced`` channels (+BN, ReLU) → flatten ``reduced·H·W`` → dropout → FC
-    ``hidden`` (+ReLU) → dropout → FC 3, FC 4. Global pooling throws away where in the image a
-    feature is, which is most of what a camera pose is; keeping the 7×7 layout (through a cheap
-    channel reduction) lets a small head on frozen features localise far better on a CPU
-    budget. Input ``features_NCHW`` (any float dtype, e.g. a float16 cache; resampled to
-    ``map_hw`` when a crop other than 224 gives another size).
+    def __init__(self, in_channels: int, map_hw: tuple[int, int], reduced: int, hidden: int,
+                 dropout: float) -> None:
+        super().__init__()
+        self.reduce = BasicConv2d(in_channels, reduced, 1)
+        self.input_dropout = MCDropout(dropout)
+        self.fc = nn.Linear(reduced * map_hw[0] * map_hw[1], hidden)
+        self.dropout = MCDropout(dropout)
+
+    def forward(self, x_NCHW: Tensor) -> Tensor:
+        x = torch.flatten(self.reduce(x_NCHW), 1)
+        return self.dropout(F.relu(self.fc(self.input_dropout(x))))
+
+
+class SpatialPoseHead(nn.Module):
+    """A final regressor on the backbone's last feature *map* (not its pooled vector), with
+    separate position and rotation branches.
+
+    Each branch: 1×1 conv to ``reduced`` channels (+BN, ReLU) → flatten ``reduced·H·W`` →
+    dropout → FC ``hidden`` (+ReLU) → dropout; then FC 3 on the position branch, FC 4 on the
+    rotation branch. Why: global pooling throws away where in the image a feature is, which is
+    most of what a camera pose is, and a frozen backbone cannot learn to keep it; and PoseNet's
+    β (500 on the final head) makes the rotation term dominate the gradient of any layer the two
+    outputs share, so a shared layer learns rotation and position starves (on the synthetic
+    Chess, separate branches halved the median position error of ID 0 at the same budget,
+    ``benchmarks/localise.py``). Input ``features_NCHW`` (any float dtype, e.g. a float16 cache;
+    resampled to ``map_hw`` when a crop other than 224 gives another size).
     """
 
     #: the backbone output this head reads: the unpooled map
@@ -129,20 +150,18 @@ class SpatialPoseHead(_Regressor):
 
     def __init__(self, in_channels: int, map_hw: tuple[int, int] = (7, 7), reduced: int = 32,
                  hidden: int = 512, dropout: float = 0.3) -> None:
-        super().__init__(hidden)
+        super().__init__()
         self.map_hw = tuple(map_hw)
-        self.reduce = BasicConv2d(in_channels, reduced, 1)
-        self.input_dropout = MCDropout(dropout)
-        self.fc = nn.Linear(reduced * self.map_hw[0] * self.map_hw[1], hidden)
-        self.dropout = MCDropout(dropout)
+        self.position = _MapBranch(in_channels, self.map_hw, reduced, hidden, dropout)
+        self.rotation = _MapBranch(in_channels, self.map_hw, reduced, hidden, dropout)
+        self.fc_xyz = nn.Linear(hidden, 3)
+        self.fc_wpqr = nn.Linear(hidden, 4)
 
     def forward(self, features_NCHW: Tensor) -> tuple[Tensor, Tensor]:
-        x = features_NCHW.to(self.fc.weight.dtype)
+        x = features_NCHW.to(self.fc_xyz.weight.dtype)
         if tuple(x.shape[-2:]) != self.map_hw:
             x = F.adaptive_avg_pool2d(x, self.map_hw)
-        x = torch.flatten(self.reduce(x), 1)
-        x = F.relu(self.fc(self.input_dropout(x)))
-        return self.regress(self.dropout(x))
+        return self.fc_xyz(self.position(x)), self.fc_wpqr(self.rotation(x))
 
 
 class LSTMPoseHead(_Regressor):

@@ -58,7 +58,7 @@ __all__ = [
 ]
 
 #: bump when a change of the scene code changes rendered bytes (invalidates cached renders)
-SCENES_VERSION = 3  # 3: 7Scenes-like arc walks and novel paths, unrepeated room surfaces
+SCENES_VERSION = 4  # 3: 7Scenes-like arc walks and novel paths, unrepeated room surfaces; 4: arc walks as long as at full scale
 
 
 @dataclass(frozen=True)
@@ -220,7 +220,14 @@ def plan_sequences(name: str, profile: str | Profile, seed: int = 0,
         rng = np.random.default_rng([seed, k])
         region_name, region = regions[(k - 1) % len(regions)]
         if spec.paths == "7scenes" and split != "novel":
-            traj = arc_walk(region, length, rng, speed=spec.speed)
+            # A scaled-down split is the full one subsampled in time: each sequence walks as
+            # long as its full-scale sequence (the thesis' count over the sequences, every 5th
+            # frame of 50 fps), keeping every k-th frame, so fewer frames still cover the space
+            # as 7Scenes' sequences do, instead of shorter walks that cover a part of it.
+            full = (spec.n_train if split == "train" else spec.n_test) / max(
+                len(lengths["train" if split == "train" else "test"]), 1)
+            stride = max(5, round(5 * full / max(length, 1)))
+            traj = arc_walk(region, length, rng, speed=spec.speed, stride=stride)
         elif first and spec.survey_first:
             traj = survey(region, length, rng)
         else:
