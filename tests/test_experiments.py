@@ -190,3 +190,23 @@ def test_parallel_runs_give_the_numbers_of_serial_runs(tmp_path, monkeypatch):
     parallel = ex.run_study(root, specs, settings, progress=False, workers=2)
     cols = ["median_position_m", "median_rotation_deg"]
     pd.testing.assert_frame_equal(serial[cols], parallel[cols])
+
+
+def test_feature_rich_verdict_judges_each_error(monkeypatch):
+    from geoloss.experiments import sfm
+
+    def runs(dataset, specs, settings, progress=False):
+        rich = dataset == "rich"
+        return pd.DataFrame([{"loss_id": s.loss_id, "seed": s.seed,
+                              "median_position_m": 1.1 + 0.01 * s.seed,  # same in both rooms
+                              "median_rotation_deg": (25.0 if rich else 45.0) + s.seed} for s in specs])
+
+    base = pd.DataFrame({"median_position_m": [1.3, 0.6], "median_rotation_deg": [80.0, 25.0]},
+                        index=["mean training pose", "retrieval (nearest image)"])
+    monkeypatch.setattr(ex, "run_study", runs)
+    monkeypatch.setattr(ex, "baseline_table", lambda dataset, settings: base)
+    text = sfm.feature_rich_verdict({"UWA-lab (rich)": "rich", "UWA-lab (plain)": "plain"}, [0, 1, 2], None)
+    assert "rotation -20 ° (± 0): the rich room is better" in text
+    assert "position +0 m" in text and "no significant difference" in text
+    assert "**partly reproduced**" in text
+    assert "cannot be made" in sfm.feature_rich_verdict({"UWA-lab (rich)": None}, [0], None)

@@ -189,9 +189,12 @@ def feature_rich_verdict(datasets_by_scene: Mapping[str, Path | None], seeds: Se
                       "the rich room is worse" if mean - half > 0 else "no significant difference")
             parts.append(f"{what} {mean:+.3g} {unit} (± {half:.2g}): {judged}")
         sentences.append(f"**ID {loss_id}, rich − plain** over {len(seeds)} seed(s): " + "; ".join(parts) + ".")
-    rich_better = all("rich room is better" in s for s in sentences[-2:])
-    sentences.append("The thesis' claim (rich far better than plain) is "
-                     + ("**reproduced** here." if rich_better else "**not reproduced** here."))
+    better = [s.count("the rich room is better") for s in sentences[-2:]]  # of 2 metrics each
+    claim = ("**reproduced** here (both errors, both losses)" if min(better) == 2 else
+             "**partly reproduced** here (the rich room is better in some errors, not all)"
+             if max(better) > 0 else "**not reproduced** here")
+    sentences.append("The thesis' claim (the rich room's labels train a network far better in "
+                     f"position and rotation) is {claim}.")
     return "\n\n".join(sentences)
 
 
