@@ -143,6 +143,25 @@ def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):
         tr.load_checkpoint(bad)
 
 
+def _interrupted_after(data, steps):
+    """``data`` that raises KeyboardInterrupt at batch ``steps + 1`` (a run stopped mid-way: the
+    last checkpoint before it is what survives)."""
+
+    class Interrupted:
+        calls = 0
+
+        def __len__(self):
+            return len(data)
+
+        def batch(self, indices, epoch):
+            Interrupted.calls += 1
+            if Interrupted.calls > steps:
+                raise KeyboardInterrupt
+            return data.batch(indices, epoch)
+
+    return Interrupted()
+
+
 def test_cosine_schedule_decays_to_zero_and_is_a_function_of_the_step():
     config = tr.TrainConfig(iterations=100, lr=1e-3, lr_schedule="cosine")
     assert config.lr_at(0) == pytest.approx(1e-3)
@@ -161,20 +180,9 @@ def test_resume_is_bit_exact_under_the_cosine_schedule(setup_ns, tmp_path):
     config = replace(setup_ns["CONFIG"], iterations=60, lr_schedule="cosine", weight_decay=1e-3)
     data = setup_ns["make_data"]()
 
-    class Interrupted:  # fails at step 45: the checkpoint of step 40 is what survives
-        calls = 0
-
-        def __len__(self):
-            return len(data)
-
-        def batch(self, indices, epoch):
-            Interrupted.calls += 1
-            if Interrupted.calls > 45:
-                raise KeyboardInterrupt
-            return data.batch(indices, epoch)
 
     with pytest.raises(KeyboardInterrupt):
-        tr.train(setup_ns["TinyPoseNet"](), Interrupted(), config, tmp_path / "resumed", progress=False)
+        tr.train(setup_ns["TinyPoseNet"](), _interrupted_after(data, 45), config, tmp_path / "resumed", progress=False)
     assert tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["step"] == 40
     tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True, progress=False)
     tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "clean", progress=False)
@@ -192,20 +200,9 @@ def test_learned_weighting_is_saved_and_resumed_bit_exactly(setup_ns, tmp_path):
     config = replace(setup_ns["CONFIG"], iterations=60)
     data = setup_ns["make_data"]()
 
-    class Interrupted:
-        calls = 0
-
-        def __len__(self):
-            return len(data)
-
-        def batch(self, indices, epoch):
-            Interrupted.calls += 1
-            if Interrupted.calls > 45:
-                raise KeyboardInterrupt
-            return data.batch(indices, epoch)
 
     with pytest.raises(KeyboardInterrupt):
-        tr.train(setup_ns["TinyPoseNet"](), Interrupted(), config, tmp_path / "resumed",
+        tr.train(setup_ns["TinyPoseNet"](), _interrupted_after(data, 45), config, tmp_path / "resumed",
                  progress=False, loss=LearnedWeighting())
     resumed_loss, clean_loss = LearnedWeighting(), LearnedWeighting()
     tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True,
