@@ -21,6 +21,7 @@ import os
 import sys
 import time
 
+from geoloss.config import RunConfig
 from geoloss.experiments import data, regression
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -44,14 +45,16 @@ def main() -> None:
 
     t0 = time.perf_counter()
     dataset = data.resolve_dataset(args.scene, "book", frame_scale=args.frame_scale)
-    settings = regression.HeadsSettings(regime="finetune", backbone="googlenet", head="posenet",
-                                        iterations=args.iterations, batch_size=args.batch_size,
-                                        lr=1e-4, lr_schedule="constant")
-    specs = [regression.RunSpec(i, s) for i in ("0", "6") for s in args.seeds]
-    results = regression.run_study(dataset, specs, settings, progress=not args.json)
-    report = _figures(results, dataset, regression.HeadsSettings(), "test")
+    base = RunConfig(dataset=str(dataset), regime="finetune", backbone="googlenet", head="posenet",
+                     iterations=args.iterations, batch_size=args.batch_size, lr=1e-4,
+                     lr_schedule="constant")
+    results = regression.run_study(regression.study(base, ["0", "6"], args.seeds),
+                                   progress=not args.json)
+    # the baselines read the heads regime's Lite0 features (retrieval's descriptor)
+    lookup = RunConfig(dataset=str(dataset))
+    report = _figures(results, lookup, "test")
     if data.has_split(dataset, "novel"):
-        report["novel"] = _figures(results, dataset, regression.HeadsSettings(), "novel")
+        report["novel"] = _figures(results, lookup, "novel")
     report.update({
         "device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu",
         "googlenet_weights": os.environ.get("GEOLOSS_GOOGLENET_WEIGHTS") or "random init",

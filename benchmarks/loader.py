@@ -30,7 +30,8 @@ import torch
 
 from geoloss import datasets as ds
 from geoloss import features as ft
-from geoloss import geometry, losses
+from geoloss import geometry, losses, models
+from geoloss.config import BACKBONES
 from geoloss.train import FeatureSet, ImageSet, batch_indices
 
 
@@ -77,7 +78,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--batch-size", type=int, default=75)
-    ap.add_argument("--backbone", default="efficientnet-lite0", choices=list(ft.BACKBONES))
+    ap.add_argument("--backbone", default="efficientnet-lite0", choices=list(BACKBONES))
     ap.add_argument("--steps", type=int, default=8, help="timed loader and heads steps")
     ap.add_argument("--finetune-steps", type=int, default=2, help="timed finetune steps")
     ap.add_argument("--threads", type=int, default=None)
@@ -109,7 +110,7 @@ def main() -> None:
         n = min(b, len(images))
         loader_rate = n / loader_s
 
-        model = ft.build_model(args.backbone, freeze_backbone=True, seed=0)
+        model = models.build(args.backbone, freeze_backbone=True, seed=0)
         gen = torch.Generator().manual_seed(0)
         c1, c2 = model.backbone.TAP_CHANNELS
         taps = (torch.randn(len(images), c1, 4, 4, generator=gen),
@@ -122,7 +123,7 @@ def main() -> None:
         opt = torch.optim.Adam(heads.parameters(), lr=1e-4)
         heads_rate = n / timed(step_fn(heads, features.batch(idx, 0), loss, opt), args.steps)
 
-        full = ft.build_model(args.backbone, freeze_backbone=False, seed=0).train()
+        full = models.build(args.backbone, freeze_backbone=False, seed=0).train()
         opt = torch.optim.Adam(full.parameters(), lr=1e-4)
         finetune_rate = n / timed(step_fn(full, load(), loss, opt), args.finetune_steps)
 

@@ -18,7 +18,7 @@ Baselines on the same splits: mean training pose, retrieval by the backbone's po
 (nearest, top-5 weighted) and the pose oracle. ``--curve``: ID 0, seed 0, of the last regime at
 each training budget (a run per budget, since the cosine schedule depends on it) — error against
 training seconds, to show where the learning curve flattens. Runs are the book's cached runs
-(``geoloss.experiments.regression.run_heads``): a budget and regime that match a chapter's
+(``geoloss.experiments.regression.run``): a budget and regime that match a chapter's
 profile are shared with it. ``--json`` prints ``{"id0_m", "id0_deg", "id6_m", "id6_deg",
 "mean_pose_m", "mean_pose_deg", "retrieval_m", "retrieval_deg", "oracle_m", "oracle_deg",
 "train_seconds", "novel": {...}, "regimes": {...}, "curve": [...]}`` for the last regime.
@@ -32,6 +32,7 @@ import time
 
 import numpy as np
 
+from geoloss.config import RunConfig
 from geoloss.experiments import data, regression
 
 REGIMES = {
@@ -46,7 +47,7 @@ _BASE = {"mean_pose": "mean training pose", "retrieval": "retrieval (nearest ima
          "retrieval_top5": "retrieval (top-5 weighted)", "oracle": "pose oracle (nearest training pose)"}
 
 
-def _figures(results, dataset, settings, split: str) -> dict:
+def _figures(results, config: RunConfig, split: str) -> dict:
     prefix = "" if split == "test" else f"{split}_"
     out = {}
     for loss_id in ("0", "6"):
@@ -55,7 +56,7 @@ def _figures(results, dataset, settings, split: str) -> dict:
         out[f"id{loss_id}_deg"] = float(group[f"{prefix}median_rotation_deg"].mean())
         out[f"id{loss_id}_m_per_seed"] = [round(float(v), 4) for v in group[f"{prefix}median_position_m"]]
         out[f"id{loss_id}_deg_per_seed"] = [round(float(v), 3) for v in group[f"{prefix}median_rotation_deg"]]
-    base = regression.baseline_table(dataset, settings, split)
+    base = regression.baseline_table(config, split)
     for key, name in _BASE.items():
         out[f"{key}_m"] = float(base.loc[name, "median_position_m"])
         out[f"{key}_deg"] = float(base.loc[name, "median_rotation_deg"])
@@ -81,22 +82,21 @@ def main() -> None:
     report: dict = {"scene": args.scene, "frame_scale": args.frame_scale, "seeds": args.seeds,
                     "iterations": args.iterations, "dataset_seconds": round(prepared_s, 1),
                     "regimes": {}}
-    specs = [regression.RunSpec(i, s) for i in ("0", "6") for s in args.seeds]
     for name in args.regimes:
-        settings = regression.HeadsSettings(iterations=args.iterations, batch_size=args.batch_size,
-                                            **REGIMES[name])
+        base = RunConfig(dataset=str(dataset), iterations=args.iterations,
+                         batch_size=args.batch_size, **REGIMES[name])
         t = time.perf_counter()
-        regression._prepare_features(dataset, settings, progress=not args.json)
+        regression.prepare_features(base, progress=not args.json)
         features_s = time.perf_counter() - t
         t = time.perf_counter()
-        results = regression.run_study(dataset, specs, settings, progress=not args.json,
-                                       workers=args.workers)
-        figures = _figures(results, dataset, settings, "test")
+        results = regression.run_study(regression.study(base, ["0", "6"], args.seeds),
+                                       progress=not args.json, workers=args.workers)
+        figures = _figures(results, base, "test")
         figures["features_seconds"] = round(features_s, 1)
         figures["study_seconds"] = round(time.perf_counter() - t, 1)
         figures["train_seconds"] = round(float(np.mean(results["train_seconds"])), 1)
         if data.has_split(dataset, "novel"):
-            figures["novel"] = _figures(results, dataset, settings, "novel")
+            figures["novel"] = _figures(results, base, "novel")
         report["regimes"][name] = figures
         if not args.json:
             print(f"{name}: ID 0 {figures['id0_m']:.3f} m / {figures['id0_deg']:.2f}°, "
@@ -107,10 +107,9 @@ def main() -> None:
                   f"({figures['train_seconds']:.0f} s a run)", flush=True)
     curve = []
     for budget in args.curve:
-        settings = regression.HeadsSettings(iterations=budget, batch_size=args.batch_size,
-                                            **REGIMES[args.regimes[-1]])
-        run = regression.run_study(dataset, [regression.RunSpec("0", 0)], settings,
-                                   progress=False).iloc[0]
+        base = RunConfig(dataset=str(dataset), iterations=budget, batch_size=args.batch_size,
+                         **REGIMES[args.regimes[-1]])
+        run = regression.run_study([regression.loss_run(base, "0", 0)], progress=False).iloc[0]
         point = {"iterations": budget, "train_seconds": round(float(run["train_seconds"]), 1),
                  "id0_m": float(run["median_position_m"]), "id0_deg": float(run["median_rotation_deg"])}
         curve.append(point)

@@ -78,6 +78,6 @@ def lite0_backbone():
 @pytest.fixture(scope="module")
 def lite0_regressor():
     """PoseNet heads on the pretrained EfficientNet-Lite0 (seed 0), as the heads regime builds it."""
-    from geoloss import features
+    from geoloss import models
 
-    return features.build_model("efficientnet-lite0", seed=0)
+    return models.build("efficientnet-lite0", seed=0, freeze_backbone=True)

@@ -16,6 +16,7 @@ from PIL import Image
 from geoloss import cli
 from geoloss import photogrammetry as pg
 from geoloss.cache import remove_stale_temporaries, temp_prefix
+from geoloss.config import RunConfig
 from geoloss.errors import DataError, GeolossError
 
 from conftest import write_tiny_scene
@@ -190,7 +191,7 @@ def test_a_checkpoint_temporary_left_by_a_killed_run_is_removed_at_the_next_star
             o = self.fc(x)
             return [o[:, :3]] * 3, [o[:, 3:]] * 3
 
-    tr.train(Tiny(), data, tr.TrainConfig(iterations=2, batch_size=4, checkpoint_every=1, device="cpu"),
+    tr.train(Tiny(), data, RunConfig(iterations=2, batch_size=4, checkpoint_every=1, device="cpu"),
              run, progress=False)
     assert not dead.exists() and alive.exists() and (run / "checkpoint.pt").is_file()
 

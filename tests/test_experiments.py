@@ -1,11 +1,13 @@
 """Statistics over seeds and the cached training runs behind chapters 2.1 and 2.2."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from geoloss.config import RunConfig
 from geoloss.experiments import regression as ex
 from geoloss.experiments import stats
 
@@ -46,11 +48,29 @@ def test_aggregate_groups_and_counts_seeds():
 
 
 def test_hyperparameter_grid_reuses_the_ids_of_the_rotation_factor():
-    specs = ex.hyperparameter_grid([0], factors=(1.2, 1.5, 1.8), scales=(2.0,))
-    ids = [s.loss_id for s in specs]
+    base = RunConfig(dataset="scene", iterations=600, head="spatial")
+    runs = ex.hyperparameter_grid(base, [0], factors=(1.2, 1.5, 1.8), scales=(2.0,))
+    ids = [s.loss_id for s in runs]
     assert ids[:3] == ["7", "6", "8"]
-    assert ex.RunSpec("6", 0, {"gamma": (2.0, 1.0)}) in specs
-    assert len(specs) == 3 + 2 + 1 + 2
+    assert ex.loss_run(base, "6", 0, gamma=(2.0, 1.0)) in runs
+    assert len(runs) == 3 + 2 + 1 + 2
+    assert all(r.head == "spatial" and r.iterations == 600 and r.dataset == "scene" for r in runs)
+
+
+def test_a_run_config_is_its_own_description():
+    base = RunConfig(dataset="scene", iterations=600, lr=1e-3, head="spatial")
+    star = ex.loss_run(base, "6*", 2, theta="position")
+    assert star.iterations == 900 and star.seed == 2  # 6* trains 1.5x as long, as in the thesis
+    assert star.label() == "ID 6* (theta=position)"
+    assert RunConfig.from_dict(star.to_dict()) == star  # run.json round trip
+    assert "dataset" not in star.key() and "checkpoint_every" not in star.key()
+    assert replace(star, checkpoint_every=7).key() == star.key()  # how it runs, not what
+    assert replace(star, device="cuda").same_run(star) == []
+    assert replace(star, lr=1e-4).same_run(star) == ["lr"]
+    with pytest.raises(ValueError, match="not RunConfig fields: nope"):
+        RunConfig.from_dict({"nope": 1})
+    with pytest.raises(ValueError, match="RunConfig.head"):
+        RunConfig(head="resnet")
 
 
 def tiny_scene(root, frames_per_sequence, seed):
@@ -62,8 +82,8 @@ def tiny_scene(root, frames_per_sequence, seed):
 def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
     root = tiny_scene(tmp_path / "scene", 4, seed=0)
-    settings = ex.HeadsSettings(iterations=3, batch_size=4, short_side=40, crop=32)
-    results = ex.run_study(root, [ex.RunSpec("6", 0), ex.RunSpec("6*", 0)], settings, progress=False)
+    base = RunConfig(dataset=str(root), iterations=3, batch_size=4, short_side=40, crop=32)
+    results = ex.run_study(ex.study(base, ["6", "6*"], [0]), progress=False)
     assert list(results.loss_id) == ["6", "6*"]
     assert (results.n_frames == 4).all()
     errors = ex.run_errors(results)
@@ -71,19 +91,20 @@ def test_a_run_is_cached_and_evaluated(tmp_path, monkeypatch):
     logs = [len((Path(f) / "log.jsonl").read_text().splitlines()) for f in results.folder]
     assert logs == [3, round(3 * 1.5)]  # ID 6* trains 1.5× as long
     assert not (Path(results.folder[0]) / "checkpoint.pt").exists()
-    again = ex.run_study(root, [ex.RunSpec("6", 0)], settings, progress=False)
+    again = ex.run_study(ex.study(base, ["6"], [0]), progress=False)
     assert again.folder[0] == results.folder[0]  # cached: not retrained
 
 
 def test_a_finetune_run_trains_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
     root = tiny_scene(tmp_path / "scene", 3, seed=1)
-    settings = ex.HeadsSettings(regime="finetune", iterations=2, batch_size=3, short_side=40, crop=32)
-    results = ex.run_study(root, [ex.RunSpec("0", 0)], settings, progress=False)
+    base = RunConfig(dataset=str(root), regime="finetune", iterations=2, batch_size=3,
+                     short_side=40, crop=32)
+    results = ex.run_study(ex.study(base, ["0"], [0]), progress=False)
     assert results.n_frames[0] == 3 and np.isfinite(results.median_position_m[0])
     assert len((Path(results.folder[0]) / "log.jsonl").read_text().splitlines()) == 2
     with pytest.raises(ValueError, match="regime"):
-        ex.run_heads(root, ex.RunSpec("0", 0), ex.HeadsSettings(regime="nope"))
+        replace(base, regime="nope")
 
 
 def test_mean_pose_baseline(tmp_path):
@@ -182,12 +203,12 @@ def test_option_verdict_pairs_the_same_seeds():
 def test_parallel_runs_give_the_numbers_of_serial_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "serial"))
     root = tiny_scene(tmp_path / "scene", 4, seed=0)
-    settings = ex.HeadsSettings(iterations=4, batch_size=4, short_side=40, crop=32, head="spatial",
-                                lr=1e-3, lr_schedule="cosine", start_at_mean=True)
-    specs = [ex.RunSpec("0", 0), ex.RunSpec("6", 1)]
-    serial = ex.run_study(root, specs, settings, progress=False, workers=1)
+    base = RunConfig(dataset=str(root), iterations=4, batch_size=4, short_side=40, crop=32,
+                     head="spatial", lr=1e-3, lr_schedule="cosine", start_at_mean=True)
+    runs = [ex.loss_run(base, "0", 0), ex.loss_run(base, "6", 1)]
+    serial = ex.run_study(runs, progress=False, workers=1)
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "parallel"))
-    parallel = ex.run_study(root, specs, settings, progress=False, workers=2)
+    parallel = ex.run_study(runs, progress=False, workers=2)
     cols = ["median_position_m", "median_rotation_deg"]
     pd.testing.assert_frame_equal(serial[cols], parallel[cols])
 
@@ -195,17 +216,18 @@ def test_parallel_runs_give_the_numbers_of_serial_runs(tmp_path, monkeypatch):
 def test_feature_rich_verdict_judges_each_error(monkeypatch):
     from geoloss.experiments import sfm
 
-    def runs(dataset, specs, settings, progress=False):
-        rich = dataset == "rich"
-        return pd.DataFrame([{"loss_id": s.loss_id, "seed": s.seed,
-                              "median_position_m": 1.1 + 0.01 * s.seed,  # same in both rooms
-                              "median_rotation_deg": (25.0 if rich else 45.0) + s.seed} for s in specs])
+    def runs(configs, progress=False):
+        return pd.DataFrame([{"loss_id": c.loss_id, "seed": c.seed,
+                              "median_position_m": 1.1 + 0.01 * c.seed,  # same in both rooms
+                              "median_rotation_deg": (25.0 if c.dataset == "rich" else 45.0) + c.seed}
+                             for c in configs])
 
     base = pd.DataFrame({"median_position_m": [1.3, 0.6], "median_rotation_deg": [80.0, 25.0]},
                         index=["mean training pose", "retrieval (nearest image)"])
     monkeypatch.setattr(ex, "run_study", runs)
-    monkeypatch.setattr(ex, "baseline_table", lambda dataset, settings: base)
-    text = sfm.feature_rich_verdict({"UWA-lab (rich)": "rich", "UWA-lab (plain)": "plain"}, [0, 1, 2], None)
+    monkeypatch.setattr(ex, "baseline_table", lambda config: base)
+    text = sfm.feature_rich_verdict({"UWA-lab (rich)": "rich", "UWA-lab (plain)": "plain"}, [0, 1, 2],
+                                    RunConfig())
     assert "rotation -20 ° (± 0): the rich room is better" in text
     assert "position +0 m" in text and "no significant difference" in text
     assert "**partly reproduced**" in text

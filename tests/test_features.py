@@ -2,17 +2,20 @@
 
 import json
 import os
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from geoloss import cli
+from geoloss import cli, models
 from geoloss import datasets as ds
 from geoloss import evaluate as ev
 from geoloss import features as ft
+from geoloss import regimes as rg
 from geoloss import train as tr
+from geoloss.config import RunConfig, preprocessing
 from geoloss.errors import GeolossError
 from geoloss.models import Taps, efficientnet
 
@@ -52,11 +55,11 @@ def test_lite0_input_is_its_own_preprocessing(scene, tmp_path):
     goog = ft.pose_dataset(table, "googlenet", True, SHORT, CROP, cache_dir=tmp_path)
     assert goog.mean_3HW is not None and goog.mean_3HW.shape == (3, SHORT, W)
     with pytest.raises(ValueError, match="unknown backbone"):
-        ft.preprocessing("resnet")
+        preprocessing("resnet")
 
 
 def test_build_model_is_seeded_and_fingerprinted():
-    a, b, c = (ft.build_model("googlenet", seed=s) for s in (3, 3, 4))
+    a, b, c = (models.build("googlenet", seed=s) for s in (3, 3, 4))
     assert ft.weights_fingerprint(a) == ft.weights_fingerprint(b)
     assert ft.weights_fingerprint(a.backbone) != ft.weights_fingerprint(c.backbone)
     with torch.no_grad():
@@ -146,15 +149,16 @@ def test_head_model_shares_the_heads(lite0):
 
 def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_path):
     table = ds.read_dataset(scene)
-    config = tr.TrainConfig(loss_id=6, iterations=25, batch_size=4, lr=1e-3, seed=1, device="cpu")
+    config = RunConfig(loss_id=6, iterations=25, batch_size=4, lr=1e-3, seed=1, device="cpu",
+                       short_side=SHORT, crop=CROP)
     out = tmp_path / "run"
-    ckpt = ft.train_heads("efficientnet-lite0", table, config, out, short_side=SHORT,
-                          crop=CROP, progress=False)
+    ckpt = rg.train_heads(config, table, out, progress=False)
     log = tr.read_log(out)
     assert len(log) == 25 and log["loss"].iloc[-5:].mean() < log["loss"].iloc[:5].mean()
-    info = json.loads((out / ft.RUN_INFO).read_text())
+    info = json.loads((out / rg.RUN_INFO).read_text())
     assert info["regime"] == "heads" and info["model_seed"] == 1 and info["crop"] == CROP
-    model, info2 = ft.load_run(ckpt)
+    assert rg.run_config(info) == replace(config, dataset=str(scene))  # run.json is the config
+    model, info2 = rg.load_run(ckpt)
     assert info2 == info and not model.training
     state = tr.load_checkpoint(ckpt)["model"]
     assert torch.equal(model.state_dict()["heads.final.fc.weight"], state["heads.final.fc.weight"])
@@ -169,20 +173,20 @@ def test_train_heads_then_full_model_agrees_with_cached_path(scene, cache, tmp_p
     np.testing.assert_allclose(on_images[cols].to_numpy(), on_taps[cols].to_numpy(),
                                rtol=1e-4, atol=1e-5)
     # A tampered backbone is refused.
-    bad = json.loads((out / ft.RUN_INFO).read_text())
+    bad = json.loads((out / rg.RUN_INFO).read_text())
     bad["weights"] = "0" * 16
-    (out / ft.RUN_INFO).write_text(json.dumps(bad))
+    (out / rg.RUN_INFO).write_text(json.dumps(bad))
     with pytest.raises(GeolossError, match="backbone differs"):
-        ft.load_run(out)
+        rg.load_run(out)
 
 
 def test_spatial_head_on_a_float16_map_agrees_with_the_full_model(scene, cache, tmp_path):
     table = ds.read_dataset(scene)
-    config = tr.TrainConfig(iterations=15, batch_size=4, lr=1e-3, seed=2, device="cpu",
-                            lr_schedule="cosine", weight_decay=1e-4)
-    ckpt = ft.train_heads("efficientnet-lite0", table, config, tmp_path / "run", short_side=SHORT,
-                          crop=CROP, progress=False, head="spatial", start_at_mean=True)
-    model, info = ft.load_run(ckpt)
+    config = RunConfig(iterations=15, batch_size=4, lr=1e-3, seed=2, device="cpu",
+                       lr_schedule="cosine", weight_decay=1e-4, short_side=SHORT, crop=CROP,
+                       head="spatial", start_at_mean=True)
+    ckpt = rg.train_heads(config, table, tmp_path / "run", progress=False)
+    model, info = rg.load_run(ckpt)
     assert info["head"] == "spatial" and info["start_at_mean"] is True
     taps = ft.extract_features(model, table, "test", SHORT, CROP, progress=False)
     # the final tap is the unpooled map, cached in float16; the pooled taps stay float32
@@ -220,17 +224,18 @@ def train_args(scene, out, *extra):
 
 def test_cli_trains_the_book_regime_and_its_choices_match_the_registry(scene, cache, tmp_path, geoloss,
                                                                          capsys):
-    from geoloss import training_cli
+    from geoloss import config
     from geoloss.models.regressor import BACKBONES, HEADS
 
-    assert set(training_cli._HEADS) == set(HEADS) and set(training_cli._BACKBONES) == set(BACKBONES)
+    assert set(config.HEADS) == set(HEADS) and set(config.BACKBONES) == set(BACKBONES)
     args = train_args(scene, tmp_path / "run", "--lr", "1e-3", "--head", "spatial", "--lr-schedule",
                       "cosine", "--weight-decay", "1e-4", "--start-at-mean")
     assert geoloss(args) == 0
-    info = json.loads((tmp_path / "run" / ft.RUN_INFO).read_text())
+    info = json.loads((tmp_path / "run" / rg.RUN_INFO).read_text())
     assert info["head"] == "spatial" and info["start_at_mean"] is True
-    config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["lr_schedule"] == "cosine" and config["weight_decay"] == 1e-4
+    trained = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert trained["lr_schedule"] == "cosine" and trained["weight_decay"] == 1e-4
+    assert rg.run_config(info) == RunConfig.from_dict(trained)  # one description, two files
     capsys.readouterr()
     assert geoloss(["evaluate", str(tmp_path / "run"), "--quiet"]) == 0
     assert "median_position_m" in capsys.readouterr().out
@@ -275,7 +280,7 @@ def test_cli_train_resume_evaluate(scene, cache, tmp_path, geoloss, monkeypatch,
     assert "median_position_m" in printed and "within_10cm_5deg" in printed
     frames = pd.read_csv(csv)
     assert len(frames) == N_FRAMES and frames["image"].str.contains("seq-02").all()
-    model, _ = ft.load_run(part)
+    model, _ = rg.load_run(part)
     expected = ev.summary(ev.predict(model, ft.extract_features(model, ds.read_dataset(scene),
                                                                 "test", SHORT, CROP,
                                                                 progress=False)))
@@ -300,10 +305,10 @@ def test_cli_finetune_regime(scene, cache, tmp_path, geoloss, capsys):
     args = train_args(scene, out, "--regime", "finetune", "--backbone", "googlenet")
     args[args.index("--iterations") + 1] = "2"
     assert geoloss(args) == 0
-    info = json.loads((out / ft.RUN_INFO).read_text())
+    info = json.loads((out / rg.RUN_INFO).read_text())
     assert info["regime"] == "finetune" and info["backbone"] == "googlenet"
     state = tr.load_checkpoint(out / "checkpoint.pt")["model"]
-    untrained = ft.build_model("googlenet", freeze_backbone=False, seed=2).state_dict()
+    untrained = models.build("googlenet", freeze_backbone=False, seed=2).state_dict()
     assert not torch.equal(state["backbone.conv1.conv.weight"], untrained["backbone.conv1.conv.weight"])
     capsys.readouterr()
     assert geoloss(["evaluate", str(out), "--quiet"]) == 0

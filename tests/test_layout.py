@@ -22,14 +22,14 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 #: stage of each module prefix (the longest prefix wins), lowest first
 STAGES: dict[str, int] = {
     "geoloss": 0, "geoloss.errors": 0, "geoloss.paths": 0, "geoloss.cache": 0, "geoloss.geometry": 0,
-    "geoloss.profiles": 0, "geoloss.thesis": 0, "geoloss.argtypes": 0,
+    "geoloss.profiles": 0, "geoloss.thesis": 0, "geoloss.argtypes": 0, "geoloss.config": 0,
     "geoloss.datasets": 1,
     "geoloss.scenes": 2,
     "geoloss.models": 3,
     "geoloss.photogrammetry": 4,
     "geoloss.losses": 5,
     "geoloss.train": 6, "geoloss.features": 6,
-    "geoloss.evaluate": 7, "geoloss.baselines": 7,
+    "geoloss.evaluate": 7, "geoloss.baselines": 7, "geoloss.regimes": 7,
     "geoloss.navigation": 8,
     "geoloss.experiments": 9,
     "geoloss.viz": 10, "geoloss.tables": 10,

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from geoloss import train as tr
+from geoloss.config import RunConfig
 from geoloss.errors import GeolossError
 
 # A tiny three-regressor model with dropout (so the resume must restore torch's RNG) and a
@@ -21,6 +22,7 @@ import time
 import torch
 from torch import nn
 from geoloss import train as tr
+from geoloss.config import RunConfig
 
 torch.set_num_threads(1)
 
@@ -56,8 +58,8 @@ class SlowData:
         time.sleep(self.delay)
         return self.data.batch(indices, epoch)
 
-CONFIG = tr.TrainConfig(loss_id=0, iterations=300, batch_size=16, checkpoint_every=20, seed=3, lr=3e-3,
-                        device="cpu")
+CONFIG = RunConfig(loss_id=0, iterations=300, batch_size=16, checkpoint_every=20, seed=3, lr=3e-3,
+                   device="cpu")
 """
 
 
@@ -128,9 +130,9 @@ def test_resume_after_sigkill_is_bit_exact(setup_ns, tmp_path):
 
 
 def test_resume_refuses_another_config(setup_ns, tmp_path):
-    cfg = tr.TrainConfig(loss_id=0, iterations=5, batch_size=8, checkpoint_every=5, device="cpu")
+    cfg = RunConfig(loss_id=0, iterations=5, batch_size=8, checkpoint_every=5, device="cpu")
     tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), cfg, tmp_path, progress=False)
-    other = tr.TrainConfig(loss_id=6, iterations=10, batch_size=8, checkpoint_every=5, device="cpu")
+    other = RunConfig(loss_id=6, iterations=10, batch_size=8, checkpoint_every=5, device="cpu")
     with pytest.raises(GeolossError, match="another config"):
         tr.train(setup_ns["TinyPoseNet"](), setup_ns["make_data"](), other, tmp_path,
                  resume=True, progress=False)
@@ -163,15 +165,15 @@ def _interrupted_after(data, steps):
 
 
 def test_cosine_schedule_decays_to_zero_and_is_a_function_of_the_step():
-    config = tr.TrainConfig(iterations=100, lr=1e-3, lr_schedule="cosine")
+    config = RunConfig(iterations=100, lr=1e-3, lr_schedule="cosine")
     assert config.lr_at(0) == pytest.approx(1e-3)
     assert config.lr_at(50) == pytest.approx(5e-4)
     assert config.lr_at(100) == pytest.approx(0.0, abs=1e-12)
-    assert tr.TrainConfig(lr=1e-3).lr_at(99) == 1e-3  # constant: the thesis
+    assert RunConfig(lr=1e-3).lr_at(99) == 1e-3  # constant: the thesis
     with pytest.raises(ValueError, match="lr_schedule"):
-        tr.TrainConfig(lr_schedule="step")
+        RunConfig(lr_schedule="step")
     with pytest.raises(ValueError, match="weight_decay"):
-        tr.TrainConfig(weight_decay=-1.0)
+        RunConfig(weight_decay=-1.0)
 
 
 def test_resume_is_bit_exact_under_the_cosine_schedule(setup_ns, tmp_path):
@@ -195,23 +197,20 @@ def test_learned_weighting_is_saved_and_resumed_bit_exactly(setup_ns, tmp_path):
     # Geometric PoseNet's s_x, s_q are trained with the model: a resumed run must restore them
     from dataclasses import replace
 
-    from geoloss.losses import LearnedWeighting
-
-    config = replace(setup_ns["CONFIG"], iterations=60)
+    config = replace(setup_ns["CONFIG"], iterations=60, loss_id="learned")
     data = setup_ns["make_data"]()
-
 
     with pytest.raises(KeyboardInterrupt):
         tr.train(setup_ns["TinyPoseNet"](), _interrupted_after(data, 45), config, tmp_path / "resumed",
-                 progress=False, loss=LearnedWeighting())
-    resumed_loss, clean_loss = LearnedWeighting(), LearnedWeighting()
-    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True,
-             progress=False, loss=resumed_loss)
-    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "clean", progress=False, loss=clean_loss)
+                 progress=False)
+    assert tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["loss"]["s_q"] != -3.0
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "resumed", resume=True, progress=False)
+    tr.train(setup_ns["TinyPoseNet"](), data, config, tmp_path / "clean", progress=False)
     saved = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["loss"]
+    resumed = tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["loss"]
     assert set(saved) == {"s_x", "s_q"} and float(saved["s_q"]) != -3.0  # it learned
-    for name, value in clean_loss.state_dict().items():
-        assert torch.equal(resumed_loss.state_dict()[name], value), name
+    for name, value in saved.items():
+        assert torch.equal(resumed[name], value), name
     a = tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["model"]
     b = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)

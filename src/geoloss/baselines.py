@@ -83,9 +83,9 @@ def descriptor_retrieval(table: pd.DataFrame, split: str = "test", backbone: str
     descriptor (the centre crops the heads regime caches: no extra extraction after training).
     ``head``: whose feature cache to read; a spatial head's cached map is average-pooled, which
     is the pooled descriptor up to the map's float16 rounding."""
-    from geoloss import features  # torch
+    from geoloss import features, models  # torch
 
-    model = features.build_model(backbone, head=head, seed=0)
+    model = models.build(backbone, head=head, seed=0, freeze_backbone=True)
 
     def descriptors(split_name: str):
         f = features.extract_features(model, table, split_name, short_side, crop, progress=progress)

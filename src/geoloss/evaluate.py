@@ -19,13 +19,11 @@ import resource
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from geoloss import geometry
-from geoloss.errors import GeolossError
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -36,7 +34,6 @@ __all__ = [
     "THRESHOLDS",
     "cumulative_histogram",
     "errors",
-    "evaluate_run",
     "latency",
     "peak_memory",
     "predict",
@@ -377,34 +374,3 @@ def peak_memory(model: Any, input_shape: tuple[int, ...] = (1, 3, 224, 224), n_r
             "peak_warm_bytes": int(max(peaks[1:])) if len(peaks) > 1 else None,
             "param_bytes": int(param_bytes), "batch_size": int(input_shape[0]),
             "device": str(dev), "method": method if peaks else None}
-
-
-def evaluate_run(checkpoint: str | Path, dataset: str | Path | None = None, split: str = "test",
-                 batch_size: int = 32, progress: bool = False,
-                 root: str | Path | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Per-frame predictions and errors (:func:`geoloss.evaluate.predict`) of a run on a split.
-
-    ``dataset``: the scene folder (default: the run's). Heads runs evaluate the heads on the
-    split's cached centre-crop features; finetune runs the full model on the centre crops.
-    Returns the table (with an ``image`` column) and the run's ``run.json``.
-    """
-    from geoloss import features as ft
-    from geoloss.datasets import read_dataset
-
-    model, info = ft.load_run(checkpoint)
-    path = dataset if dataset is not None else info.get("dataset")
-    if not path:
-        raise GeolossError(f"{checkpoint}: the run records no dataset; pass --dataset")
-    table = read_dataset(path)
-    mask = (table["split"] == split).to_numpy() if split != "all" else slice(None)
-    images = table["image"].to_numpy()[mask].tolist()
-    if not images:
-        raise GeolossError(f"{path}: no {split!r} frames")
-    if info["regime"] == "heads":
-        data: Any = ft.extract_features(model, table, split, info["short_side"], info["crop"],
-                                        batch_size, progress, root=root)
-    else:
-        cache = Path(root) / "frames" if root is not None else None
-        data = ft.pose_dataset(table, info["backbone"], False, info["short_side"], info["crop"],
-                               split=split, cache_dir=cache, progress=progress)
-    return predict(model, data, batch_size=batch_size, images=images), info

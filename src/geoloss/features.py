@@ -1,4 +1,4 @@
-"""The CPU regime: a frozen backbone's features cached on disk, and the heads trained on them.
+"""The CPU regime's data: a frozen backbone's features cached on disk, and the heads on them.
 
 :func:`extract_features` runs a frozen backbone (eval mode, no gradient) over the frames of one
 split and stores its :class:`~geoloss.models.Taps` (``aux1_NC44``, ``aux2_NC44``,
@@ -14,22 +14,20 @@ Crops: the centre crop of every frame; with ``n_crops = K > 1`` (training split 
 draws epoch ``k``'s (``SeedSequence([seed, 1, k])``). Feature rows are crop-major: row
 ``k·N + i`` is crop ``k`` of frame ``i``.
 
-Input normalisation per backbone (:func:`preprocessing`): EfficientNet-Lite0 gets
+Input normalisation per backbone (:func:`geoloss.config.preprocessing`): EfficientNet-Lite0 gets
 ``(x − 127) / 128`` on 0..255 RGB (what its ImageNet weights expect,
 :func:`geoloss.models.efficientnet.preprocess`); GoogLeNet gets the thesis' PoseNet input, the
 dataset's mean image subtracted (0..255 units; no GoogLeNet weights ship here).
 
 :class:`HeadModel` maps a batch of cached taps to ``(p_hat, q_hat)`` with the model's own heads
 (shared, not copied), so :func:`geoloss.train.train` trains them on a
-:class:`~geoloss.train.FeatureSet`; :func:`train_heads` does all of it and writes ``run.json``
-(what :func:`load_run` needs to rebuild the full model) next to the checkpoint.
+:class:`~geoloss.train.FeatureSet` (:func:`geoloss.regimes.train_heads` does all of it).
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -39,43 +37,20 @@ import torch
 from torch import Tensor, nn
 
 from geoloss.cache import atomic_write_bytes, cached_dir
+from geoloss.config import preprocessing
 from geoloss.datasets import PoseDataset
-from geoloss.errors import DataError, GeolossError
-from geoloss.geometry import chordal_mean
+from geoloss.errors import DataError
 from geoloss.models import PoseRegressor, Taps
 from geoloss.models.heads import normalize_quat
 from geoloss.paths import cache_root
-from geoloss.train import CHECKPOINT, FeatureSet, ImageSet, TrainConfig, load_checkpoint, train
+from geoloss.train import FeatureSet
 
 if TYPE_CHECKING:
     import pandas as pd
 
 
-__all__ = [
-    "BACKBONES",
-    "RUN_INFO",
-    "Features",
-    "HeadModel",
-    "build_model",
-    "extract_features",
-    "load_run",
-    "pose_dataset",
-    "train_finetune",
-    "preprocessing",
-    "read_run_info",
-    "train_heads",
-    "weights_fingerprint",
-    "write_run_info",
-]
+__all__ = ["Features", "HeadModel", "extract_features", "pose_dataset", "weights_fingerprint"]
 
-#: backbones of :class:`~geoloss.models.PoseRegressor` and their input normalisation
-#: (``PoseDataset``'s ``mean`` in 0..255 units and ``scale``: image = (x − mean) · scale)
-BACKBONES: dict[str, dict[str, Any]] = {
-    "efficientnet-lite0": {"mean": [127.0, 127.0, 127.0], "scale": 1.0 / 128.0},
-    "googlenet": {"mean": "dataset", "scale": 1.0},
-}
-#: file next to a run's checkpoint describing how to rebuild its model
-RUN_INFO = "run.json"
 _FEATURES_VERSION = 1
 _TAP_FILES = ("aux1_NC44.npy", "aux2_NC44.npy", "features_NC.npy")
 #: a spatial head's final map, stored N×H×W×C: loaded as an NCHW view in channels-last memory
@@ -86,40 +61,15 @@ _MAP_FILE = "features_NHWC.npy"
 # --- models and their input -------------------------------------------------------------------
 
 
-def preprocessing(backbone: str) -> dict[str, Any]:
-    """``{"mean": ..., "scale": ...}`` for :class:`~geoloss.datasets.PoseDataset` and ``backbone``.
-
-    EfficientNet-Lite0: mean 127, scale 1/128 → ``(x − 127) / 128``; GoogLeNet: the dataset's
-    mean image, scale 1 (PoseNet's input).
-    """
-    if backbone not in BACKBONES:
-        raise ValueError(f"unknown backbone {backbone!r}; known: {', '.join(BACKBONES)}")
-    return dict(BACKBONES[backbone])
-
-
 def pose_dataset(table: pd.DataFrame, backbone: str, train: bool, short_side: int = 256,
                  crop: int = 224, *, split: str | None = None, seed: int = 0,
                  cache_dir: str | Path | None = None, progress: bool = False) -> PoseDataset:
-    """A :class:`~geoloss.datasets.PoseDataset` normalised as ``backbone`` expects."""
+    """A :class:`~geoloss.datasets.PoseDataset` normalised as ``backbone`` expects
+    (:func:`geoloss.config.preprocessing`)."""
     pre = preprocessing(backbone)
     mean = pre["mean"] if isinstance(pre["mean"], str) else np.asarray(pre["mean"], np.float32)
     return PoseDataset.from_table(table, train, short_side, crop, mean=mean, cache_dir=cache_dir, seed=seed,
                        split=split, scale=pre["scale"], progress=progress)
-
-
-def build_model(backbone: str = "efficientnet-lite0", *, head: str = "posenet",
-                freeze_backbone: bool = True, seed: int = 0,
-                pretrained: bool | str | Path | None = None) -> PoseRegressor:
-    """A :class:`~geoloss.models.PoseRegressor` whose random initialisation is ``seed``'s.
-
-    The heads (and GoogLeNet's backbone, which ships without weights) are drawn from
-    ``torch.manual_seed(seed)`` inside a forked RNG, so the global torch RNG is left alone and
-    the same call always builds the same model.
-    """
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        return PoseRegressor(backbone, head, pretrained=pretrained,
-                             freeze_backbone=freeze_backbone)
 
 
 def weights_fingerprint(module: nn.Module) -> str:
@@ -199,7 +149,7 @@ def extract_features(
     """Frozen-backbone taps and poses of the ``split`` frames of ``table``, cached on disk.
 
     ``model``: a :class:`~geoloss.models.PoseRegressor` (its ``features`` are run in eval mode,
-    its mode restored afterwards) or a backbone name (:func:`build_model` with seed 0).
+    its mode restored afterwards) or a backbone name (:func:`geoloss.models.build` with seed 0, frozen).
     ``split``: ``"train"``, ``"test"`` or ``"all"``. ``n_crops``: 1 = the centre crop only;
     ``K > 1`` adds ``K − 1`` fixed random crops per frame (``split="train"`` only; see the module
     docs for the order). ``root``: the cache root (default :func:`geoloss.paths.cache_root`);
@@ -212,7 +162,9 @@ def extract_features(
         raise ValueError(f"random crops are an augmentation of training frames; split {split!r} "
                          "uses the centre crop only (n_crops=1)")
     if isinstance(model, str):
-        model = build_model(model)
+        from geoloss import models
+
+        model = models.build(model, seed=0, freeze_backbone=True)
     backbone = model.backbone_name
     pre = preprocessing(backbone)
     base = Path(root) if root is not None else cache_root()
@@ -301,143 +253,3 @@ class HeadModel(nn.Module):
         """``(p_N3, q_N4)`` of the final regressor, q normalised."""
         p_N3, q_N4 = self.heads.final(Taps(*taps).features_NC)
         return p_N3, normalize_quat(q_N4)
-
-
-def write_run_info(out_dir: str | Path, info: dict[str, Any], resume: bool = False) -> Path:
-    """Write ``out_dir/run.json``; on ``resume`` an existing one must agree (else GeolossError)."""
-    path = Path(out_dir) / RUN_INFO
-    if resume and path.is_file():
-        old = json.loads(path.read_text())
-        diff = sorted(k for k in set(old) | set(info) if old.get(k) != info.get(k))
-        if diff:
-            raise GeolossError(f"{path}: the run was started with other settings "
-                               f"({', '.join(diff)}); not resuming")
-    return atomic_write_bytes(path, (json.dumps(info, indent=1, sort_keys=True) + "\n").encode())
-
-
-def read_run_info(run: str | Path) -> dict[str, Any]:
-    """``run.json`` of a run folder (or of the folder of a checkpoint file)."""
-    run = Path(run)
-    path = (run if run.is_dir() else run.parent) / RUN_INFO
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise GeolossError(f"{path}: no such file (was the run made by `geoloss train`?)") from None
-    except (OSError, ValueError) as err:
-        raise GeolossError(f"{path}: unreadable run description ({err})") from None
-
-
-def load_run(checkpoint: str | Path) -> tuple[PoseRegressor, dict[str, Any]]:
-    """The full model of a run (eval mode) and its ``run.json``, from the checkpoint or its folder.
-
-    Heads regime: the backbone is rebuilt (:func:`build_model` with the run's seed), checked
-    against the recorded weights fingerprint, and the checkpoint's heads are loaded. Finetune
-    regime: the whole state dict is loaded.
-    """
-    given = Path(checkpoint)
-    checkpoint = given / CHECKPOINT if given.is_dir() else given
-    if not checkpoint.is_file():
-        raise GeolossError(f"{given}: no such checkpoint"
-                           + (f" (no {CHECKPOINT} in the folder)" if given.is_dir() else ""))
-    info = read_run_info(checkpoint)
-    state = load_checkpoint(checkpoint)["model"]
-    model = build_model(info["backbone"], head=info.get("head", "posenet"),
-                        freeze_backbone=info["regime"] == "heads",
-                        seed=int(info.get("model_seed") or 0))
-    if info["regime"] == "heads":
-        if weights_fingerprint(model.backbone) != info["weights"]:
-            raise GeolossError(f"{checkpoint}: the rebuilt {info['backbone']} backbone differs "
-                               "from the one the heads were trained on")
-        result = model.load_state_dict(state, strict=False)
-        bad = [k for k in result.missing_keys if not k.startswith("backbone.")]
-        if bad or result.unexpected_keys:
-            raise GeolossError(f"{checkpoint}: not a heads checkpoint of this model "
-                               f"(missing {bad[:3]}, unexpected {result.unexpected_keys[:3]})")
-    else:
-        try:
-            model.load_state_dict(state)
-        except RuntimeError as err:
-            raise GeolossError(f"{checkpoint}: does not fit the model "
-                               f"({str(err).splitlines()[0]})") from None
-    return model.eval(), info
-
-
-def train_heads(
-    backbone: str | PoseRegressor,
-    table: pd.DataFrame,
-    config: TrainConfig | None,
-    out_dir: str | Path,
-    *,
-    short_side: int = 256,
-    crop: int = 224,
-    n_crops: int = 1,
-    extract_batch_size: int = 32,
-    resume: bool = False,
-    progress: bool = True,
-    root: str | Path | None = None,
-    loss: Any = None,
-    head: str = "posenet",
-    start_at_mean: bool = False,
-) -> Path:
-    """Train a model's heads on its frozen backbone's cached features; returns the checkpoint.
-
-    ``backbone``: a name (the model is :func:`build_model` with ``config.seed``) or a
-    :class:`~geoloss.models.PoseRegressor` (its heads are trained in place). The loss is
-    ``config``'s (``config`` None: the thesis' :class:`~geoloss.train.TrainConfig`).
-    Training-split features come from :func:`extract_features` (``n_crops`` crops per frame);
-    ``out_dir`` gets the trainer's outputs and ``run.json``. ``head``: the head kind of a model
-    built from a name. ``start_at_mean``: the regressors start at the mean training pose
-    (:meth:`~geoloss.models.heads.PoseHeads.start_at`; position mean, chordal mean rotation).
-    """
-    config = config if config is not None else TrainConfig()
-    if isinstance(backbone, str):
-        model_seed: int | None = int(config.seed)
-        model = build_model(backbone, head=head, seed=model_seed)
-    else:
-        model, model_seed = backbone, None
-    info = {"regime": "heads", "backbone": model.backbone_name, "head": model.head_name,
-            "start_at_mean": bool(start_at_mean),
-            "model_seed": model_seed, "weights": weights_fingerprint(model.backbone),
-            "dataset": table.attrs.get("root"), "short_side": int(short_side),
-            "crop": int(crop), "n_crops": int(n_crops)}
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    write_run_info(out_dir, info, resume=resume)
-    features = extract_features(model, table, "train", short_side, crop, extract_batch_size,
-                                progress, n_crops=n_crops, seed=config.seed, root=root,
-                                device=config.resolved_device())
-    if start_at_mean:
-        model.heads.start_at(features.p_N3.mean(0),
-                             torch.from_numpy(chordal_mean(features.q_N4.numpy())).float())
-    return train(HeadModel(model), features.feature_set(), config, out_dir, resume=resume,
-                 progress=progress, loss=loss)
-
-
-def train_finetune(
-    backbone: str,
-    table: pd.DataFrame,
-    config: TrainConfig | None,
-    out_dir: str | Path,
-    *,
-    short_side: int = 256,
-    crop: int = 224,
-    resume: bool = False,
-    progress: bool = True,
-    cache_dir: str | Path | None = None,
-    head: str = "posenet",
-) -> Path:
-    """Train the whole network (backbone and heads) on images with random crops; the checkpoint.
-
-    Images: :func:`geoloss.features.pose_dataset` (the backbone's normalisation, a random
-    ``crop`` of the frame resized to ``short_side``, drawn per epoch from ``config.seed``).
-    The model is :func:`geoloss.features.build_model` with ``config.seed``, not frozen.
-    """
-    config = config if config is not None else TrainConfig()
-    model = build_model(backbone, head=head, freeze_backbone=False, seed=config.seed)
-    dataset = pose_dataset(table, backbone, True, short_side, crop, seed=config.seed,
-                              cache_dir=cache_dir, progress=progress)
-    info = {"regime": "finetune", "backbone": backbone, "head": model.head_name,
-            "model_seed": int(config.seed), "dataset": table.attrs.get("root"),
-            "short_side": int(short_side), "crop": int(crop), "n_crops": None}
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    write_run_info(out_dir, info, resume=resume)
-    return train(model, ImageSet(dataset), config, out_dir, resume=resume, progress=progress)

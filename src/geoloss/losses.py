@@ -511,6 +511,21 @@ class LearnedWeighting(nn.Module):
         return total, {**terms, "L_x": L_x.detach(), "L_q": L_q.detach()}
 
 
+def build(loss_id: int | str, **options: Any) -> Loss | LearnedWeighting:
+    """The loss a :class:`~geoloss.config.RunConfig` names: an ID of ``tab:lossforms``
+    (:func:`get`) or ``"learned"`` (:class:`LearnedWeighting`, options its arguments)."""
+    from geoloss.config import LEARNED
+
+    if str(loss_id) == LEARNED:
+        accepted = [n for n in inspect.signature(LearnedWeighting).parameters]
+        unknown = sorted(set(options) - set(accepted))
+        if unknown:
+            raise ValueError(f"learned weighting has no option {', '.join(unknown)}; its "
+                             f"options: {', '.join(accepted)}")
+        return LearnedWeighting(**options)
+    return get(loss_id, **options)
+
+
 def formulation_table():
     """``tab:lossforms`` as a DataFrame: ID, formula, what it adds, the thesis' Chess medians."""
     import pandas as pd

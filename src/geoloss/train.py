@@ -2,7 +2,9 @@
 
 ``train(model, data, config, out_dir)`` runs ``config.iterations`` Adam steps (the thesis:
 lr 1e-4, β1 0.9, β2 0.999, ε 1e-8, batch 75) of ``loss(p_hat, q_hat, p, q)`` where
-``p_hat, q_hat = model(x)`` are the three regressors' outputs.
+``p_hat, q_hat = model(x)`` are the three regressors' outputs. ``config`` is the run's
+:class:`~geoloss.config.RunConfig` (the trainer reads its loss, optimiser, seed and device; the
+model and data are built by :mod:`geoloss.regimes`).
 
 Randomness, one source each (DESIGN.md): the batch order of epoch ``e`` is a permutation drawn
 from ``SeedSequence([seed, 1, e])`` (so it needs no saved state), the data's own augmentation is
@@ -23,9 +25,8 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -35,11 +36,11 @@ from torch import Tensor, nn
 
 from geoloss import losses
 from geoloss.cache import atomic_write_bytes, remove_stale_temporaries
+from geoloss.config import RunConfig
 from geoloss.errors import GeolossError
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "log.jsonl"
-LR_SCHEDULES = ("constant", "cosine")
 
 
 class BatchSource(Protocol):
@@ -88,48 +89,11 @@ class ImageSet:
         return x, p, q
 
 
-@dataclass
-class TrainConfig:
-    """Hyper-parameters of a run; defaults are the thesis' (REFERENCE.md §2)."""
-
-    loss_id: int | str = 0
-    loss_options: dict[str, Any] = field(default_factory=dict)
-    iterations: int = 30_000
-    batch_size: int = 75
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.999)
-    eps: float = 1e-8
-    seed: int = 0
-    checkpoint_every: int = 500
-    device: str = "auto"
-    #: ``"constant"`` (the thesis) or ``"cosine"``: lr·½(1 + cos(π·step/iterations)), decayed to
-    #: 0 at the last step (a function of the step alone, so resuming needs no scheduler state)
-    lr_schedule: str = "constant"
-    #: Adam's L2 penalty on the weights (0 = the thesis)
-    weight_decay: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, "
-                             f"got {self.lr_schedule!r}")
-        if self.weight_decay < 0:
-            raise ValueError(f"TrainConfig.weight_decay must be >= 0, got {self.weight_decay}")
-        for name in ("iterations", "batch_size", "checkpoint_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
-
-    def lr_at(self, step: int) -> float:
-        """The learning rate of step ``step`` (0-based) under :attr:`lr_schedule`."""
-        if self.lr_schedule == "cosine":
-            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.iterations))
-        return self.lr
-
-    def resolved_device(self) -> torch.device:
-        if self.device == "auto":
-            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-        return torch.device(self.device)
+def resolved_device(config: RunConfig) -> torch.device:
+    """``config.device`` as a torch device (``"auto"``: CUDA when there, else the CPU)."""
+    if config.device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(config.device)
 
 
 def batch_indices(n: int, batch_size: int, step: int, seed: int) -> tuple[np.ndarray, int]:
@@ -152,7 +116,7 @@ def _to(x: Any, device: torch.device) -> Any:
 
 
 def _save_checkpoint(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer,
-                     step: int, config: TrainConfig, loss_fn: Any = None) -> None:
+                     step: int, config: RunConfig, loss_fn: Any = None) -> None:
     buffer = io.BytesIO()
     torch.save({
         "step": step,
@@ -162,7 +126,7 @@ def _save_checkpoint(path: Path, model: nn.Module, optimizer: torch.optim.Optimi
         "optimizer": optimizer.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-        "config": asdict(config),
+        "config": config.to_dict(),
     }, buffer)
     atomic_write_bytes(path, buffer.getvalue())
 
@@ -187,14 +151,15 @@ def _truncate_log(path: Path, step: int) -> None:
 
 
 def train(
-    model: nn.Module, data: BatchSource, config: TrainConfig, out_dir: str | Path,
-    resume: bool = False, progress: bool = True, loss: Any = None,
+    model: nn.Module, data: BatchSource, config: RunConfig, out_dir: str | Path,
+    resume: bool = False, progress: bool = True,
 ) -> Path:
     """Train ``model`` on ``data``; returns the final checkpoint's path (see module docs).
 
     ``resume=True`` continues from ``out_dir/checkpoint.pt`` if it exists (same config), else
-    starts afresh. ``loss`` overrides ``losses.get(config.loss_id, **config.loss_options)``
-    (e.g. a :class:`~geoloss.losses.LearnedWeighting`, whose parameters are then trained too).
+    starts afresh. The loss is ``losses.build(config.loss_id, **config.loss_options)``; one
+    with parameters (:class:`~geoloss.losses.LearnedWeighting`: s_x, s_q) is trained too, and
+    its parameters are saved in the checkpoint and restored on resume.
     """
     from tqdm.auto import tqdm
 
@@ -202,8 +167,8 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out)  # of a run killed while writing its checkpoint
     ckpt_path, log_path = out / CHECKPOINT, out / LOG
-    device = config.resolved_device()
-    loss_fn = loss if loss is not None else losses.get(config.loss_id, **config.loss_options)
+    device = resolved_device(config)
+    loss_fn = losses.build(config.loss_id, **config.loss_options)
     model.to(device)
     params = list(model.parameters())
     if isinstance(loss_fn, nn.Module):
@@ -217,10 +182,13 @@ def train(
     start = 0
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, device)
-        saved = {k: v for k, v in state["config"].items() if k != "device"}
-        wanted = {k: v for k, v in asdict(config).items() if k != "device"}
-        if json.dumps(saved, sort_keys=True, default=str) != json.dumps(wanted, sort_keys=True, default=str):
-            raise GeolossError(f"{ckpt_path}: was written with another config; not resuming")
+        try:
+            differ = config.same_run(RunConfig.from_dict(state["config"]))
+        except (TypeError, ValueError):  # a checkpoint of an older layout
+            differ = ["config"]
+        if differ:
+            raise GeolossError(f"{ckpt_path}: was written with another config "
+                               f"({', '.join(differ)}); not resuming")
         model.load_state_dict(state["model"])
         if isinstance(loss_fn, nn.Module) and state.get("loss") is not None:
             loss_fn.load_state_dict(state["loss"])
@@ -233,7 +201,7 @@ def train(
     else:
         torch.manual_seed(config.seed + 2)
         log_path.unlink(missing_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(config), indent=1, default=str))
+    (out / "config.json").write_text(json.dumps(config.to_dict(), indent=1))
 
     model.train()
     bar = tqdm(range(start, config.iterations), initial=start, total=config.iterations,

@@ -1,16 +1,17 @@
 """``geoloss train`` and ``geoloss evaluate``: a loss ID trained on a scene, a run evaluated.
 
-Regimes (``--regime``):
+``geoloss train`` turns its flags into one :class:`~geoloss.config.RunConfig` and executes it
+(:func:`geoloss.regimes.train_run`). Regimes (``--regime``):
 
 * ``heads`` (default, the CPU regime): the backbone is frozen, its features are extracted once
   and cached (:func:`geoloss.features.extract_features`), the three regressors are trained on
-  them (:func:`geoloss.features.train_heads`);
-* ``finetune``: the whole network is trained on images (:func:`geoloss.features.train_finetune`;
+  them (:func:`geoloss.regimes.train_heads`);
+* ``finetune``: the whole network is trained on images (:func:`geoloss.regimes.train_finetune`;
   a GPU job).
 
 A run folder holds the trainer's ``checkpoint.pt``, ``log.jsonl``, ``config.json`` and
-``run.json`` (regime, backbone, preprocessing, dataset), which ``geoloss evaluate`` reads to
-rebuild the model (:func:`geoloss.features.load_run`). Default run folder:
+``run.json`` (the run's config and how to rebuild its model), which ``geoloss evaluate`` reads
+(:func:`geoloss.regimes.load_run`). Default run folder:
 ``<data root>/runs/<scene>-<regime>-<backbone>-loss<ID>-seed<S>``. torch-heavy modules (losses,
 features, train, evaluate) are imported inside the commands, so that ``geoloss --help`` is fast.
 """
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from geoloss.argtypes import nonnegative_float, nonnegative_int, positive_float, positive_int
+from geoloss.config import BACKBONES, HEADS, LEARNED, LR_SCHEDULES, REGIMES, RunConfig
 from geoloss.datasets import read_dataset
 from geoloss.errors import GeolossError
 from geoloss.paths import data_root
@@ -31,9 +33,6 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["add_subcommand", "default_run_dir"]
-
-_BACKBONES = ("efficientnet-lite0", "googlenet")  # geoloss.models.BACKBONES, without importing torch
-_HEADS = ("posenet", "spatial", "bayesian", "lstm")  # geoloss.models.HEADS
 
 
 def default_run_dir(dataset: str | Path, regime: str, backbone: str, loss_id: int | str,
@@ -50,48 +49,56 @@ def _loss_options(args: argparse.Namespace) -> dict[str, Any]:
     options = {k: v for k, v in (("theta", args.theta), ("reduction", args.reduction))
                if v is not None}
     try:
-        losses.get(args.loss, **options)
+        losses.build(args.loss, **options)
     except ValueError as err:
         raise GeolossError(str(err)) from None
     return options
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from geoloss import features as ft
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The :class:`~geoloss.config.RunConfig` of ``geoloss train``'s flags (one-line errors)."""
     from geoloss import losses
-    from geoloss.train import TrainConfig, read_log
 
-    if args.loss not in losses.IDS:
-        raise GeolossError(f"unknown loss ID {args.loss!r}; known: {', '.join(losses.IDS)}")
-    options = _loss_options(args)
-    if args.regime != "heads" and args.crops != 1:
-        raise GeolossError("--crops applies to the heads regime (finetune draws a random crop "
-                           "per epoch)")
-    if args.crop > args.short_side:
-        raise GeolossError(f"--crop {args.crop} exceeds --short-side {args.short_side}: the crop "
-                           "is cut from the frame resized to its shorter side")
-    iterations = args.iterations if args.iterations is not None else losses.IDS[args.loss].iterations
-    config = TrainConfig(loss_id=args.loss, loss_options=options, iterations=iterations,
-                         batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         checkpoint_every=args.checkpoint_every, device=args.device,
-                         lr_schedule=args.lr_schedule, weight_decay=args.weight_decay)
+    if args.loss not in losses.IDS and args.loss != LEARNED:
+        raise GeolossError(f"unknown loss ID {args.loss!r}; known: {', '.join(losses.IDS)}, "
+                           f"{LEARNED}")
+    iterations = args.iterations if args.iterations is not None else (
+        losses.IDS[args.loss].iterations if args.loss in losses.IDS else 30_000)
+    try:
+        return RunConfig(
+            dataset=str(Path(args.dataset).resolve()), regime=args.regime, backbone=args.backbone,
+            head=args.head, start_at_mean=args.start_at_mean, short_side=args.short_side,
+            crop=args.crop, n_crops=args.crops, loss_id=args.loss,
+            loss_options=_loss_options(args), iterations=iterations,
+            batch_size=args.batch_size, lr=args.lr, lr_schedule=args.lr_schedule,
+            weight_decay=args.weight_decay, seed=args.seed, device=args.device,
+            checkpoint_every=args.checkpoint_every)
+    except ValueError as err:
+        raise GeolossError(_as_flags(str(err))) from None
+
+
+def _as_flags(message: str) -> str:
+    """A :class:`RunConfig` error in the CLI's words: ``RunConfig.n_crops`` → ``--crops``."""
+    flags = {"n_crops": "crops", "loss_id": "loss"}
+    for name in sorted(RunConfig.__dataclass_fields__, key=len, reverse=True):
+        flag = "--" + flags.get(name, name).replace("_", "-")
+        message = message.replace(f"RunConfig.{name}", flag)
+    return message
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from geoloss import regimes
+    from geoloss.train import read_log
+
+    config = run_config(args)
     out = Path(args.out) if args.out else default_run_dir(args.dataset, args.regime,
                                                           args.backbone, args.loss, args.seed)
     if out.exists() and not out.is_dir():
         raise GeolossError(f"{out}: --out is a file, not a run folder")
     table = read_dataset(args.dataset)
-    progress = not args.quiet
     fresh = not out.exists()
     try:
-        if args.regime == "heads":
-            ckpt = ft.train_heads(args.backbone, table, config, out, short_side=args.short_side,
-                                  crop=args.crop, n_crops=args.crops, resume=args.resume,
-                                  progress=progress, head=args.head,
-                                  start_at_mean=args.start_at_mean)
-        else:
-            ckpt = ft.train_finetune(args.backbone, table, config, out,
-                                     short_side=args.short_side, crop=args.crop, resume=args.resume,
-                                     progress=progress, head=args.head)
+        ckpt = regimes.train_run(config, out, table, resume=args.resume, progress=not args.quiet)
     except BaseException:
         # a run that failed or was interrupted before its first checkpoint leaves nothing behind
         if fresh and out.is_dir() and not (out / "checkpoint.pt").exists():
@@ -99,8 +106,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise
     log = read_log(out)
     last = f", final loss {log['loss'].iloc[-1]:.4g}" if len(log) else ""
-    print(f"{ckpt} (loss {args.loss}, {args.regime}, {args.backbone}, {iterations} iterations"
-          f"{last})")
+    print(f"{ckpt} (loss {args.loss}, {args.regime}, {args.backbone}, {config.iterations} "
+          f"iterations{last})")
     return 0
 
 
@@ -116,9 +123,10 @@ def _format_summary(table: pd.DataFrame) -> str:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from geoloss import evaluate as ev
+    from geoloss import regimes
 
-    frames, info = ev.evaluate_run(args.checkpoint, args.dataset, args.split, args.batch_size,
-                                progress=not args.quiet)
+    frames, info = regimes.evaluate_run(args.checkpoint, args.dataset, args.split, args.batch_size,
+                                        progress=not args.quiet)
     ckpt = Path(args.checkpoint)
     name = (ckpt if ckpt.is_dir() else ckpt.parent).resolve().name
     if args.csv:
@@ -133,7 +141,9 @@ def add_subcommand(subparsers: Any) -> None:
     """Add ``geoloss train`` and ``geoloss evaluate`` to the CLI."""
     p = subparsers.add_parser("train", help="train a loss ID on a scene (heads or finetune)")
     p.add_argument("dataset", metavar="DATASET_PATH", help="scene folder (any layout)")
-    p.add_argument("--loss", required=True, help="loss ID of the thesis' table: 0-9 or 6*")
+    p.add_argument("--loss", required=True,
+                   help=f"loss ID of the thesis' table: 0-9 or 6*; {LEARNED}: learned weighting "
+                        "(Geometric PoseNet)")
     p.add_argument("--theta", choices=["view", "position"], default=None,
                    help="reading of the thesis' p in θ and α (default: the loss's, view)")
     p.add_argument("--reduction", choices=["batch_norm", "mean"], default=None,
@@ -143,13 +153,13 @@ def add_subcommand(subparsers: Any) -> None:
     p.add_argument("--batch-size", type=positive_int, default=75)
     p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate")
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--regime", choices=["heads", "finetune"], default="heads",
+    p.add_argument("--regime", choices=list(REGIMES), default="heads",
                    help="heads: frozen backbone, cached features (CPU); finetune: everything")
-    p.add_argument("--backbone", choices=list(_BACKBONES), default="efficientnet-lite0")
-    p.add_argument("--head", choices=list(_HEADS), default="posenet",
+    p.add_argument("--backbone", choices=list(BACKBONES), default="efficientnet-lite0")
+    p.add_argument("--head", choices=list(HEADS), default="posenet",
                    help="final regressor: posenet (pooled features, the thesis), spatial (7×7 "
                         "map, two branches: the book's CPU regime), bayesian, lstm")
-    p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+    p.add_argument("--lr-schedule", choices=list(LR_SCHEDULES), default="constant",
                    help="constant (the thesis) or cosine decay to 0")
     p.add_argument("--weight-decay", type=nonnegative_float, default=0.0, help="Adam's L2 penalty")
     p.add_argument("--start-at-mean", action="store_true",

@@ -1,75 +1,43 @@
 """Chapters 2.1 and 2.2: many training runs of the loss formulations, cached, and their tables.
 
-A *run* trains PoseNet-style heads (the CPU regime, :func:`geoloss.features.train_heads`) with
-one loss configuration and one seed, then evaluates on the test split. Each run is a step of the
-cache (``"loss-runs"``) keyed by the dataset's images, the loss, the seed and the training
-settings, so a chapter re-executed after a prose change trains nothing, and a changed cell of a
-grid trains only that cell. A cached run keeps its per-frame test errors, its training log and
-its summary; the checkpoint (~80 MB of weights and Adam state) is not kept.
+A *run* is one :class:`~geoloss.config.RunConfig` (dataset, regime, model, preprocessing, loss
+and options, optimiser, seed) trained (:func:`geoloss.regimes.train_run`) and evaluated on the
+test split. Each run is a step of the cache (``"loss-runs"``) keyed by the dataset's images and
+:meth:`~geoloss.config.RunConfig.key`, so a chapter re-executed after a prose change trains
+nothing, and a changed cell of a grid trains only that cell. A chapter builds its runs from one
+base config (its parameters) with :func:`study` or :func:`hyperparameter_grid`. A cached run keeps
+its per-frame test errors, its training log and its summary; the checkpoint (~80 MB of weights
+and Adam state) is not kept.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from geoloss import baselines, datasets, evaluate, features, losses
+from geoloss import baselines, datasets, evaluate, losses
 from geoloss.cache import cached_dir, stat_fingerprint
+from geoloss.config import RunConfig
 from geoloss.experiments.stats import aggregate
 from geoloss.losses import BETA, OMEGA, formulation_table
-from geoloss.train import TrainConfig
 
-__all__ = ["HeadsSettings", "RunSpec", "baseline_table", "compare_option", "formulation_table", "grid_summary", "grid_verdicts", "hyperparameter_grid", "iterations",
-           "mean_pose_baseline", "option_verdict", "pooled_errors", "results_with_baselines", "study_summary", "run_errors", "run_heads", "run_study", "with_thesis"]
+__all__ = ["RunConfig", "baseline_table", "compare_option", "formulation_table", "grid_summary",
+           "grid_verdicts", "hyperparameter_grid", "loss_run", "mean_pose_baseline", "option_verdict",
+           "pooled_errors", "prepare_features", "results_with_baselines", "run", "run_errors", "run_study", "study",
+           "study_summary", "with_thesis"]
 
-
-@dataclass(frozen=True)
-class HeadsSettings:
-    """Training settings shared by every run of a study.
-
-    ``regime``: ``"heads"`` trains PoseNet's regressor heads on cached frozen-backbone features
-    (the CPU regime of the ``smoke`` and ``book`` profiles); ``"finetune"`` trains the whole
-    network end to end on images (the thesis' setting, the ``paper`` profile; CUDA when there).
-    """
-
-    regime: str = "heads"
-    iterations: int = 300
-    batch_size: int = 75
-    lr: float = 1e-4
-    backbone: str = "efficientnet-lite0"
-    short_side: int = 256
-    crop: int = 224
-    n_crops: int = 1
-    #: the final regressor (:data:`geoloss.models.HEADS`): ``"posenet"`` on the pooled features
-    #: (the thesis), ``"spatial"`` on the unpooled 7×7 map (the CPU regime that localises)
-    head: str = "posenet"
-    #: ``"constant"`` (the thesis) or ``"cosine"`` decay to 0 (:class:`~geoloss.train.TrainConfig`)
-    lr_schedule: str = "constant"
-    weight_decay: float = 0.0
-    #: start the regressors at the mean training pose (heads regime)
-    start_at_mean: bool = False
+_RUNS_VERSION = 4
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    """One training run: a loss ID, its options, a seed."""
-
-    loss_id: str
-    seed: int = 0
-    options: Mapping[str, Any] = field(default_factory=dict)
-
-    def label(self) -> str:
-        opts = ", ".join(f"{k}={v}" for k, v in sorted(self.options.items()))
-        return f"ID {self.loss_id}" + (f" ({opts})" if opts else "")
-
-
-def _table(dataset: str | Path) -> pd.DataFrame:
+def _table(dataset: str | Path | None) -> pd.DataFrame:
+    if not dataset:
+        raise ValueError("the run config names no dataset (RunConfig(dataset=...))")
     return datasets.read_dataset(dataset)
 
 
@@ -79,100 +47,88 @@ def _images_fingerprint(table: pd.DataFrame) -> list:
             zip(stat_fingerprint(table["image"]), table["split"], strict=True)]
 
 
-def iterations(spec: RunSpec, settings: HeadsSettings) -> int:
-    """Steps of a run: ``settings.iterations`` scaled like the thesis' (ID 6* trains 45 000
-    instead of 30 000 iterations, so 1.5× as long)."""
-    return round(settings.iterations * losses.IDS[spec.loss_id].iterations / 30_000)
+def loss_run(base: RunConfig, loss_id: str, seed: int, **options: Any) -> RunConfig:
+    """``base`` (a chapter's config) with loss ``loss_id``, its ``options`` and ``seed``;
+    ``base.iterations`` is ID 0's budget and scales like the thesis' (ID 6* trains 45 000
+    instead of 30 000 iterations, 1.5× as long)."""
+    key = str(loss_id)
+    scale = losses.IDS[key].iterations / 30_000 if key in losses.IDS else 1.0
+    return base.for_loss(key, seed, iterations=max(1, round(base.iterations * scale)), **options)
 
 
-def run_heads(dataset: str | Path, spec: RunSpec, settings: HeadsSettings = HeadsSettings(),
-              progress: bool = False) -> Path:
+def study(base: RunConfig, loss_ids: Iterable[str], seeds: Iterable[int],
+          **options: Any) -> list[RunConfig]:
+    """The runs of a table: every loss ID × seed (:func:`loss_run`) from the chapter's ``base``."""
+    seeds = list(seeds)
+    return [loss_run(base, i, s, **options) for i in loss_ids for s in seeds]
+
+
+def _run_key(config: RunConfig, table: pd.DataFrame) -> tuple[dict, str]:
+    key = {"images": _images_fingerprint(table), "run": config.key(), "version": _RUNS_VERSION}
+    name = f"{Path(str(config.dataset)).name}-loss{config.loss_id.replace('*', 'star')}-seed{config.seed}"
+    return key, name
+
+
+def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = False) -> Path:
     """Train and evaluate one run (cached); returns its folder.
 
-    The folder holds ``errors.csv`` (per test frame: position_error_m, rotation_error_deg,
-    failed), ``summary.json`` (:func:`geoloss.evaluate.summary` plus the run's spec) and the
-    trainer's ``log.jsonl``; a dataset with a ``novel`` split (the suite's second test split,
-    paths no training sequence went) also gets ``errors_novel.csv`` and ``novel_*`` statistics.
+    ``table``: ``config.dataset`` already read (else it is read here). The folder holds
+    ``errors.csv`` (per test frame: position_error_m, rotation_error_deg, failed),
+    ``summary.json`` (:func:`geoloss.evaluate.summary`, ``train_seconds``, the loss ID, seed and
+    options) and the trainer's ``log.jsonl``; a dataset with a ``novel`` split (the suite's second
+    test split, paths no training sequence went) also gets ``errors_novel.csv`` and ``novel_*``
+    statistics.
     """
-    table = _table(dataset)
-    config, name = _run_key(dataset, spec, settings)
+    from geoloss import regimes  # torch
+
+    table = _table(config.dataset) if table is None else table
+    key, name = _run_key(config, table)
     splits = ["test"] + (["novel"] if (table["split"] == "novel").any() else [])
 
     def build(folder: Path) -> None:
         import time
 
-        import torch
-
         started = time.perf_counter()
-        train_config = TrainConfig(
-            loss_id=spec.loss_id, loss_options=dict(spec.options), iterations=iterations(spec, settings),
-            batch_size=settings.batch_size, lr=settings.lr, seed=spec.seed,
-            checkpoint_every=iterations(spec, settings), device="cpu",
-            lr_schedule=settings.lr_schedule, weight_decay=settings.weight_decay)
-        if settings.regime == "finetune":
-            train_config = replace(train_config, device="auto")
-            checkpoint = features.train_finetune(settings.backbone, table, train_config, folder,
-                                                 short_side=settings.short_side, crop=settings.crop,
-                                                 progress=progress, head=settings.head)
-            model, _ = features.load_run(checkpoint)
-            model.eval()
-
-            def predict(split: str) -> pd.DataFrame:
-                data = features.pose_dataset(table, settings.backbone, False, settings.short_side,
-                                             settings.crop, split=split)
-                with torch.no_grad():
-                    return evaluate.predict(model, data)
-        elif settings.regime == "heads":
-            model = features.build_model(settings.backbone, head=settings.head, seed=spec.seed)
-            checkpoint = features.train_heads(
-                model, table, train_config, folder, short_side=settings.short_side,
-                crop=settings.crop, n_crops=settings.n_crops, progress=progress,
-                start_at_mean=settings.start_at_mean)
-            heads = features.HeadModel(model).eval()
-
-            def predict(split: str) -> pd.DataFrame:
-                data = features.extract_features(model, table, split, settings.short_side,
-                                                 settings.crop, progress=progress)
-                with torch.no_grad():
-                    return evaluate.predict(heads, data)
-        else:
-            raise ValueError(f"regime must be 'heads' or 'finetune', got {settings.regime!r}")
+        # the run's only checkpoint is its last: it is not kept, so nothing to resume from
+        checkpoint = regimes.train_run(replace(config, checkpoint_every=config.iterations),
+                                       folder, table, progress=progress)
+        model, _ = regimes.load_run(checkpoint)
         summary: dict[str, Any] = {"train_seconds": time.perf_counter() - started}
         for split in splits:
-            predictions = predict(split)
+            predictions = regimes.predict_split(model, config, table, split, progress=progress)
             suffix = "" if split == "test" else f"_{split}"
             predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
                 folder / f"errors{suffix}.csv", index=False)
             prefix = "" if split == "test" else f"{split}_"
             summary.update({f"{prefix}{k}": v for k, v in evaluate.summary(predictions).to_dict().items()})
-        summary.update({"loss_id": spec.loss_id, "seed": spec.seed, **dict(spec.options)})
+        summary.update({"loss_id": config.loss_id, "seed": config.seed, **config.loss_options})
         (folder / "summary.json").write_text(json.dumps(summary, indent=1))
         Path(checkpoint).unlink(missing_ok=True)  # the weights are not needed again
 
-    return cached_dir("loss-runs", config, build, name=name)
+    return cached_dir("loss-runs", key, build, name=name)
 
 
-def _run_key(dataset: str | Path, spec: RunSpec, settings: HeadsSettings) -> tuple[dict, str]:
-    table = _table(dataset)
-    config = {"images": _images_fingerprint(table), "spec": asdict(spec),
-              "settings": asdict(settings), "version": 3}
-    name = f"{Path(dataset).name}-loss{spec.loss_id.replace('*', 'star')}-seed{spec.seed}"
-    return config, name
-
-
-def _prepare_features(dataset: str | Path, settings: HeadsSettings, progress: bool) -> None:
-    """Extract the frozen backbone's features of every split once, before parallel runs (which
-    would otherwise all extract the same features at the same time)."""
-    if settings.regime != "heads":
+def prepare_features(config: RunConfig, table: pd.DataFrame | None = None,
+                     progress: bool = False) -> None:
+    """Extract the frozen backbone's features of every split of ``config``'s dataset once (heads
+    regime; cached), before parallel runs, which would otherwise all extract the same features
+    at the same time."""
+    if config.regime != "heads":
         return
-    table = _table(dataset)
-    model = features.build_model(settings.backbone, head=settings.head)
-    features.extract_features(model, table, "train", settings.short_side, settings.crop,
-                              progress=progress, n_crops=settings.n_crops, seed=0)
+    from geoloss import features, regimes
+
+    table = _table(config.dataset) if table is None else table
+
+    model = regimes.build_model(config)
+    features.extract_features(model, table, "train", config.short_side, config.crop,
+                              progress=progress, n_crops=config.n_crops, seed=config.seed)
     for split in ("test", "novel"):
         if (table["split"] == split).any():
-            features.extract_features(model, table, split, settings.short_side, settings.crop,
+            features.extract_features(model, table, split, config.short_side, config.crop,
                                       progress=progress)
+
+
+_WORKER_TABLES: dict[str, pd.DataFrame] = {}
 
 
 def _worker_init() -> None:
@@ -181,20 +137,24 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one core per worker process
 
 
-def _run_folder(args: tuple) -> str:
-    return str(run_heads(*args))
+def _run_in_worker(config: RunConfig) -> str:
+    # a worker serves one study: its datasets are read once, not once per run
+    path = str(config.dataset)
+    if path not in _WORKER_TABLES:
+        _WORKER_TABLES[path] = _table(path)
+    return str(run(config, _WORKER_TABLES[path]))
 
 
-def run_study(dataset: str | Path, specs: Iterable[RunSpec],
-              settings: HeadsSettings = HeadsSettings(), progress: bool = True,
+def run_study(configs: Iterable[RunConfig], progress: bool = True,
               workers: int | None = None) -> pd.DataFrame:
-    """Every run of ``specs`` (cached ones are read, not retrained) → one row per run.
+    """Every run of ``configs`` (cached ones are read, not retrained) → one row per run.
 
-    Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the spec's label
-    without the seed) and ``folder``. ``workers``: processes training the uncached runs at once
-    (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core). Every run is seeded on its own and
-    reads its features from the shared cache, so the numbers do not depend on ``workers`` beyond
-    float rounding (a worker computes with one thread, the serial path with torch's default).
+    Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the config's label:
+    loss and options, seeds pooled) and ``folder``. ``workers``: processes training the uncached
+    runs at once (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core; the longest runs start
+    first). Every run is seeded on its own and reads its features from the shared cache, so the
+    numbers do not depend on ``workers`` beyond float rounding (a worker computes with one
+    thread, the serial path with torch's default).
     """
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -204,32 +164,37 @@ def run_study(dataset: str | Path, specs: Iterable[RunSpec],
 
     from geoloss.cache import is_cached
 
-    specs = list(specs)
+    configs = list(configs)
     workers = int(workers or os.environ.get("GEOLOSS_WORKERS") or 1)
+    tables = {str(c.dataset): _table(c.dataset) for c in configs}
     todo = []
-    for spec in specs:
-        config, name = _run_key(dataset, spec, settings)
-        if not is_cached("loss-runs", config, name=name):
-            todo.append(spec)
-    with tqdm(total=len(specs), desc="runs", unit="run", disable=not progress) as bar:
-        bar.update(len(specs) - len(todo))
+    for c in configs:
+        key, name = _run_key(c, tables[str(c.dataset)])
+        if not is_cached("loss-runs", key, name=name):
+            todo.append(c)
+    with tqdm(total=len(configs), desc="runs", unit="run", disable=not progress) as bar:
+        bar.update(len(configs) - len(todo))
         if workers > 1 and len(todo) > 1:
-            _prepare_features(dataset, settings, progress=False)
+            for c in {(c.dataset, c.regime, c.backbone, c.head, c.short_side, c.crop, c.n_crops): c
+                      for c in todo}.values():
+                prepare_features(c, tables[str(c.dataset)])
+            # longest first, so that no long run starts last while the other worker idles
+            ordered = sorted(todo, key=lambda c: -c.iterations)
             with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
                                      initializer=_worker_init) as pool:
-                jobs = [pool.submit(_run_folder, (str(dataset), spec, settings)) for spec in todo]
+                jobs = [pool.submit(_run_in_worker, c) for c in ordered]
                 for job in jobs:
                     job.result()  # a failed run raises here, after the others were submitted
                     bar.update(1)
         else:
-            for spec in todo:
-                run_heads(dataset, spec, settings)
+            for c in todo:
+                run(c, tables[str(c.dataset)])
                 bar.update(1)
     rows = []
-    for spec in specs:
-        folder = run_heads(dataset, spec, settings)  # cached now: reads nothing but the key
+    for c in configs:
+        folder = run(c, tables[str(c.dataset)])  # cached now: reads nothing but the key
         row = json.loads((folder / "summary.json").read_text())
-        row["cell"] = spec.label()
+        row["cell"] = c.label()
         row["folder"] = str(folder)
         rows.append(row)
     return pd.DataFrame(rows)
@@ -334,8 +299,9 @@ def grid_summary(cells: pd.DataFrame) -> str:
     return "\n\n".join(out)
 
 
-def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1.5, 1.8),
-                        scales: Iterable[float] = (0.5, 2.0)) -> list[RunSpec]:
+def hyperparameter_grid(base: RunConfig, seeds: Iterable[int],
+                        factors: Iterable[float] = (1.2, 1.5, 1.8),
+                        scales: Iterable[float] = (0.5, 2.0)) -> list[RunConfig]:
     """Experiment 2.2's grid around the proposed loss, one axis at a time (× every seed):
 
     * the rotation factor of ID 6 (1.2, 1.5, 1.8 = IDs 7, 6, 8);
@@ -343,19 +309,19 @@ def hyperparameter_grid(seeds: Iterable[int], factors: Iterable[float] = (1.2, 1
     * PoseNet's default (ID 0) with its position weights ω and rotation weights β scaled.
     """
     ids = {1.2: "7", 1.5: "6", 1.8: "8"}
-    specs = []
+    runs = []
     for seed in seeds:
         for f in factors:
-            specs.append(RunSpec(ids[f], seed) if f in ids
-                         else RunSpec("6", seed, {"rotation_factor": f}))
+            runs.append(loss_run(base, ids[f], seed) if f in ids
+                        else loss_run(base, "6", seed, rotation_factor=f))
         for k in scales:
-            specs.append(RunSpec("6", seed, {"gamma": (k, 1.0)}))
-            specs.append(RunSpec("6", seed, {"gamma": (1.0, k)}))
-        specs.append(RunSpec("0", seed))
+            runs.append(loss_run(base, "6", seed, gamma=(k, 1.0)))
+            runs.append(loss_run(base, "6", seed, gamma=(1.0, k)))
+        runs.append(loss_run(base, "0", seed))
         for k in scales:
-            specs.append(RunSpec("0", seed, {"omega": tuple(k * w for w in OMEGA)}))
-            specs.append(RunSpec("0", seed, {"beta": tuple(k * b for b in BETA)}))
-    return specs
+            runs.append(loss_run(base, "0", seed, omega=tuple(k * w for w in OMEGA)))
+            runs.append(loss_run(base, "0", seed, beta=tuple(k * b for b in BETA)))
+    return runs
 
 
 def mean_pose_baseline(dataset: str | Path, split: str = "test") -> pd.Series:
@@ -364,22 +330,22 @@ def mean_pose_baseline(dataset: str | Path, split: str = "test") -> pd.Series:
     return evaluate.summary(baselines.mean_pose(_table(dataset), split))
 
 
-def baseline_table(dataset: str | Path, settings: HeadsSettings = HeadsSettings(), split: str = "test",
-                   progress: bool = False) -> pd.DataFrame:
+def baseline_table(config: RunConfig, split: str = "test", progress: bool = False) -> pd.DataFrame:
     """The baselines beside a study (rows): the mean training pose, retrieval by the frozen
     backbone's pooled features (its nearest training image; the top-5 weighted) and the pose
     oracle (the nearest training pose: a bound for anything returning a training pose), each
-    with the statistics of :func:`geoloss.evaluate.summary`."""
-    table = _table(dataset)
+    with the statistics of :func:`geoloss.evaluate.summary`. ``config``: the study's (its
+    dataset, backbone and preprocessing)."""
+    table = _table(config.dataset)
     # the features the study trained on (heads regime): retrieval then extracts nothing new
-    head = settings.head if settings.regime == "heads" else "posenet"
+    head = config.head if config.regime == "heads" else "posenet"
     rows = {
         "mean training pose": baselines.mean_pose(table, split),
         "retrieval (nearest image)": baselines.descriptor_retrieval(
-            table, split, settings.backbone, settings.short_side, settings.crop, progress=progress,
+            table, split, config.backbone, config.short_side, config.crop, progress=progress,
             head=head),
         "retrieval (top-5 weighted)": baselines.descriptor_retrieval(
-            table, split, settings.backbone, settings.short_side, settings.crop, k=5, progress=progress,
+            table, split, config.backbone, config.short_side, config.crop, k=5, progress=progress,
             head=head),
         "pose oracle (nearest training pose)": baselines.pose_oracle(table, split),
     }
@@ -390,8 +356,8 @@ _BASELINE_ROWS = ("mean training pose", "retrieval (nearest image)", "retrieval 
                   "pose oracle (nearest training pose)")
 
 
-def results_with_baselines(results: pd.DataFrame, dataset: str | Path, settings: HeadsSettings,
-                           ids: Iterable[str], split: str = "test") -> pd.DataFrame:
+def results_with_baselines(results: pd.DataFrame, config: RunConfig, ids: Iterable[str],
+                           split: str = "test") -> pd.DataFrame:
     """The chapters' result table: per loss ID the mean over seeds of the median errors on
     ``split`` (± the half-width of the 95 % t-interval) and the thesis' Chess medians, then the
     baselines of :func:`baseline_table` on the same split (a network that learned nothing scores
@@ -409,7 +375,7 @@ def results_with_baselines(results: pd.DataFrame, dataset: str | Path, settings:
                      "median rotation °": rm, "± °": rh, "seeds": len(group),
                      "thesis position m": info.chess_median_m,
                      "thesis rotation °": info.chess_median_deg})
-    base = baseline_table(dataset, settings, split)
+    base = baseline_table(config, split)
     for name in _BASELINE_ROWS:
         rows.append({"method": name, "median position m": base.loc[name, "median_position_m"],
                      "median rotation °": base.loc[name, "median_rotation_deg"]})
@@ -423,8 +389,8 @@ def _mean_ci(values: pd.Series) -> tuple[float, float]:
     return t_interval(values)
 
 
-def study_summary(results: pd.DataFrame, dataset: str | Path, settings: HeadsSettings,
-                  default: str = "0", proposed: str = "6") -> str:
+def study_summary(results: pd.DataFrame, config: RunConfig, default: str = "0",
+                  proposed: str = "6") -> str:
     """The chapter's findings in words, from the runs: whether the networks learned (against
     the mean pose and retrieval, per seed), how ID ``default`` compares with the thesis'
     default PoseNet on the real Chess, and how the IDs rank against the thesis' ranking."""
@@ -432,7 +398,7 @@ def study_summary(results: pd.DataFrame, dataset: str | Path, settings: HeadsSet
 
     from geoloss.experiments.stats import against_baselines, baseline_verdict
 
-    base = baseline_table(dataset, settings).loc[["mean training pose", "retrieval (nearest image)"]]
+    base = baseline_table(config).loc[["mean training pose", "retrieval (nearest image)"]]
     ids = [i for i in (default, proposed) if (results["loss_id"] == i).any()]
     out = [baseline_verdict(against_baselines(results, base, ids))]
     group = results[results["loss_id"] == default]

@@ -20,6 +20,7 @@ from typing import Any
 import pandas as pd
 
 from geoloss import datasets, photogrammetry, thesis
+from geoloss.config import RunConfig
 from geoloss.errors import SfmError
 from geoloss.experiments import regression
 from geoloss.experiments.stats import aggregate
@@ -121,12 +122,13 @@ def training_set(exp: Experiment, out_dir: str | Path | None = None, test_sequen
 
 
 def feature_rich_comparison(datasets_by_scene: Mapping[str, Path | None], seeds: Sequence[int],
-                            settings: Any) -> pd.DataFrame:
+                            base: RunConfig) -> pd.DataFrame:
     """``tab:featurerichcomp``: default PoseNet (ID 0) and the proposed loss (ID 6) trained on the
     SfM labels of each room (:func:`training_set`), median test errors against the *true*
     poses (mean over seeds ± the half-width of its 95 % t-interval), beside the thesis'; below
     each room its baselines (mean training pose, retrieval: they show whether anything was
-    learned, :func:`geoloss.experiments.regression.baseline_table`)."""
+    learned, :func:`geoloss.experiments.regression.baseline_table`). ``base``: the chapter's run
+    config (its dataset is replaced by each room's)."""
     rows = []
     for scene, dataset in datasets_by_scene.items():
         for t in thesis.THESIS_FEATURE_RICH:
@@ -134,8 +136,9 @@ def feature_rich_comparison(datasets_by_scene: Mapping[str, Path | None], seeds:
                 continue
             row = {"scene": scene, "method": t["network"], "loss ID": t["loss_id"]}
             if dataset is not None:
-                res = regression.run_study(dataset, [regression.RunSpec(t["loss_id"], s) for s in seeds],
-                                            settings, progress=False)
+                room = replace(base, dataset=str(dataset))
+                res = regression.run_study(regression.study(room, [t["loss_id"]], seeds),
+                                           progress=False)
                 agg = aggregate(res, "loss_id").iloc[0]
                 row.update({"median position m": agg["median_position_m_mean"],
                             "± m": agg["median_position_m_ci95"],
@@ -147,20 +150,21 @@ def feature_rich_comparison(datasets_by_scene: Mapping[str, Path | None], seeds:
             row.update({"thesis position m": t["position_m"], "thesis rotation °": t["rotation_deg"]})
             rows.append(row)
         if dataset is not None:
-            base = regression.baseline_table(dataset, settings)
+            table = regression.baseline_table(replace(base, dataset=str(dataset)))
             for name in ("mean training pose", "retrieval (nearest image)"):
                 rows.append({"scene": scene, "method": name, "loss ID": "",
-                             "median position m": base.loc[name, "median_position_m"],
-                             "median rotation °": base.loc[name, "median_rotation_deg"]})
+                             "median position m": table.loc[name, "median_position_m"],
+                             "median rotation °": table.loc[name, "median_rotation_deg"]})
     return pd.DataFrame(rows)
 
 
 def feature_rich_verdict(datasets_by_scene: Mapping[str, Path | None], seeds: Sequence[int],
-                         settings: Any, rich: str = "UWA-lab (rich)",
+                         base: RunConfig, rich: str = "UWA-lab (rich)",
                          plain: str = "UWA-lab (plain)") -> str:
     """The thesis' claim of ``tab:featurerichcomp`` (the rich room's labels train a far better
     network) judged from the runs: per loss ID, rich − plain per seed with its 95 % interval,
-    and whether each room's network beats its baselines (:func:`baseline_verdict`)."""
+    and whether each room's network beats its baselines (:func:`baseline_verdict`). ``base``: the
+    chapter's run config (its dataset is replaced by each room's)."""
     from geoloss.experiments.stats import against_baselines, baseline_verdict, t_interval
 
     if datasets_by_scene.get(rich) is None or datasets_by_scene.get(plain) is None:
@@ -170,12 +174,10 @@ def feature_rich_verdict(datasets_by_scene: Mapping[str, Path | None], seeds: Se
     sentences = []
     runs = {}
     for scene in (rich, plain):
-        runs[scene] = regression.run_study(
-            datasets_by_scene[scene], [regression.RunSpec(i, s) for i in ("0", "6") for s in seeds],
-            settings, progress=False)
-        base = regression.baseline_table(datasets_by_scene[scene], settings)
-        base = base.loc[["mean training pose", "retrieval (nearest image)"]]
-        sentences.append(f"*{scene}*: " + baseline_verdict(against_baselines(runs[scene], base, ["0", "6"]))
+        room = replace(base, dataset=str(datasets_by_scene[scene]))
+        runs[scene] = regression.run_study(regression.study(room, ["0", "6"], seeds), progress=False)
+        table = regression.baseline_table(room).loc[["mean training pose", "retrieval (nearest image)"]]
+        sentences.append(f"*{scene}*: " + baseline_verdict(against_baselines(runs[scene], table, ["0", "6"]))
                          .replace("\n\n", " "))
     for loss_id in ("0", "6"):
         parts = []

@@ -1,6 +1,8 @@
 """Pose regression models: PoseNet (GoogLeNet), EfficientNet-Lite0 regressors, the baselines.
 
-``build(name, **kw)`` makes one by name (:data:`MODELS`). Every model maps ``x_N3HW`` to
+``build(name, **kw)`` is the one model factory: a backbone name with a ``head`` (what a
+:class:`~geoloss.config.RunConfig` names), or a preset of :data:`MODELS`; ``seed=`` makes the
+random initialisation that seed's. Every model maps ``x_N3HW`` to
 ``(p_hat, q_hat)``, lists of three regressors' N×3 positions and N×4 quaternions (aux1, aux2,
 final), so every loss of :mod:`geoloss.losses` applies; ``model.features(x)`` and
 ``model.heads(taps)`` split the backbone from the heads for training on cached features.
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from geoloss.config import BACKBONES
 from geoloss.models.baselines import BayesianPoseNet, LSTMPoseNet
 from geoloss.models.efficientnet import EfficientNetLite0
 from geoloss.models.googlenet import GoogLeNet, load_googlenet_weights
@@ -41,13 +44,26 @@ MODELS: dict[str, str] = {
 }
 
 
-def build(name: str, **kw: Any) -> PoseRegressor:
-    """The model ``name`` (a key of :data:`MODELS`) with keyword options ``kw``.
+def build(name: str, *, seed: int | None = None, **kw: Any) -> PoseRegressor:
+    """The model ``name``: a backbone of :data:`geoloss.config.BACKBONES` (a
+    :class:`PoseRegressor` with ``head=`` ``"posenet"``, ``"spatial"``, ``"bayesian"``,
+    ``"lstm"``) or a preset of :data:`MODELS`, with keyword options ``kw``.
 
-    Options are those of the model's class: :class:`PoseNet` (``weights``),
-    :class:`PoseRegressor` (``pretrained``, ``freeze_backbone``, ``dropout``, ``aux_dropout``,
-    ``fc_dim``, ``lstm_hidden``), the baselines (``backbone``, ``weights``).
+    Options are those of the model's class: :class:`PoseRegressor` (``head``, ``pretrained``,
+    ``freeze_backbone``, ``dropout``, ``aux_dropout``, ``fc_dim``, ``lstm_hidden``),
+    :class:`PoseNet` (``weights``), the baselines (``backbone``, ``weights``). ``seed``: the
+    heads (and GoogLeNet's backbone, which ships without weights) are drawn from
+    ``torch.manual_seed(seed)`` inside a forked RNG, so the global RNG is left alone and the
+    same call always builds the same model; None draws from the global RNG.
     """
+    import torch
+
+    if seed is not None:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return build(name, **kw)
+    if name in BACKBONES:
+        return PoseRegressor(name, kw.pop("head", "posenet"), **kw)
     if name == "posenet-googlenet":
         return PoseNet(**kw)
     if name == "posenet-efficientnet":
@@ -56,4 +72,4 @@ def build(name: str, **kw: Any) -> PoseRegressor:
         return BayesianPoseNet(**kw)
     if name == "lstm-posenet":
         return LSTMPoseNet(**kw)
-    raise ValueError(f"unknown model {name!r}; known: {', '.join(MODELS)}")
+    raise ValueError(f"unknown model {name!r}; known: {', '.join([*BACKBONES, *MODELS])}")

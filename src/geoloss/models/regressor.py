@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from geoloss import config
 from geoloss.models.efficientnet import EfficientNetLite0
 from geoloss.models.googlenet import GoogLeNet, load_googlenet_weights
 from geoloss.models.heads import (
@@ -42,8 +43,8 @@ from geoloss.models.heads import (
 
 __all__ = ["BACKBONES", "HEADS", "PoseRegressor"]
 
-BACKBONES = ("googlenet", "efficientnet-lite0")
-HEADS = ("posenet", "bayesian", "lstm", "spatial")
+BACKBONES = tuple(config.BACKBONES)  # the registry is geoloss.config's (no torch there)
+HEADS = config.HEADS
 
 
 def _make_backbone(name: str, pretrained: bool | str | Path | None) -> nn.Module:

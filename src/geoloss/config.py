@@ -1,0 +1,175 @@
+"""One description of a training run: :class:`RunConfig`, and the registries it names.
+
+A run is fully described by one frozen :class:`RunConfig` — the data, the regime, the model
+(backbone and head), the preprocessing, the loss and its options, the optimiser, the seed. The
+same object is
+
+* the **cache key** of a chapter's run (:meth:`RunConfig.key`, with the images' fingerprint),
+* the **run.json** of a run folder (:meth:`RunConfig.to_dict` / :meth:`RunConfig.from_dict`;
+  :func:`geoloss.regimes.load_run` rebuilds the model from it),
+* what ``geoloss train`` builds from its flags, and
+* the unit of a notebook's study (a list of configs, :func:`geoloss.experiments.regression.run_study`).
+
+Regimes (:data:`REGIMES`): ``"heads"`` trains the regressors on cached features of a frozen
+backbone (the CPU regime); ``"finetune"`` trains the whole network end to end on images (the
+thesis' setting, a GPU job). :func:`geoloss.regimes.train_run` executes either.
+
+This module imports no torch, so the CLI can validate flags and print ``--help`` quickly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+__all__ = ["BACKBONES", "HEADS", "LEARNED", "LR_SCHEDULES", "REGIMES", "RunConfig", "preprocessing"]
+
+REGIMES = ("heads", "finetune")
+LR_SCHEDULES = ("constant", "cosine")
+#: the final regressor kinds of :class:`geoloss.models.PoseRegressor`
+HEADS = ("posenet", "spatial", "bayesian", "lstm")
+#: the loss "ID" of Kendall & Cipolla's learned homoscedastic weighting (Geometric PoseNet,
+#: :class:`geoloss.losses.LearnedWeighting`); its options are that class's arguments
+LEARNED = "learned"
+
+#: The backbones of :class:`geoloss.models.PoseRegressor` and their input normalisation
+#: (``PoseDataset``'s ``mean`` in 0..255 units and ``scale``: image = (x − mean) · scale):
+#: EfficientNet-Lite0 wants ``(x − 127) / 128`` (its ImageNet weights), GoogLeNet the thesis'
+#: PoseNet input, the dataset's mean image subtracted.
+BACKBONES: dict[str, dict[str, Any]] = {
+    "efficientnet-lite0": {"mean": [127.0, 127.0, 127.0], "scale": 1.0 / 128.0},
+    "googlenet": {"mean": "dataset", "scale": 1.0},
+}
+
+#: fields that say how a run is executed, not what it computes (a checkpoint interval does not
+#: change the weights: resume is bit-exact), so they are not part of :meth:`RunConfig.key`
+_EXECUTION = ("checkpoint_every",)
+
+
+def preprocessing(backbone: str) -> dict[str, Any]:
+    """``{"mean": ..., "scale": ...}`` of ``backbone`` (:data:`BACKBONES`)."""
+    if backbone not in BACKBONES:
+        raise ValueError(f"unknown backbone {backbone!r}; known: {', '.join(BACKBONES)}")
+    return dict(BACKBONES[backbone])
+
+
+def _plain(value: Any) -> Any:
+    """JSON's view of a value: tuples become lists, mappings dicts (for comparing configs)."""
+    return json.loads(json.dumps(value, default=str))
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one training run depends on. Defaults are the thesis' (REFERENCE.md §2):
+    Adam lr 1e-4, β 0.9/0.999, ε 1e-8, batch 75, 30 000 iterations, constant rate, PoseNet's
+    pooled head. ``dataset``: the scene folder (None when the caller passes a table).
+    """
+
+    # data
+    dataset: str | None = None
+    # model
+    regime: str = "heads"
+    backbone: str = "efficientnet-lite0"
+    #: ``"posenet"`` on the pooled features (the thesis), ``"spatial"`` on the unpooled 7×7 map
+    #: (the CPU regime that localises), ``"bayesian"``, ``"lstm"``
+    head: str = "posenet"
+    #: heads regime: the regressors start at the mean training pose
+    start_at_mean: bool = False
+    # preprocessing
+    short_side: int = 256
+    crop: int = 224
+    #: heads regime: crops per training frame cached (1 = the centre crop only)
+    n_crops: int = 1
+    # loss
+    loss_id: str = "0"
+    loss_options: Mapping[str, Any] = field(default_factory=dict)
+    # optimiser
+    iterations: int = 30_000
+    batch_size: int = 75
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    #: ``"constant"`` (the thesis) or ``"cosine"``: lr·½(1 + cos(π·step/iterations)), decayed to
+    #: 0 at the last step (a function of the step alone, so resuming needs no scheduler state)
+    lr_schedule: str = "constant"
+    #: Adam's L2 penalty on the weights (0 = the thesis)
+    weight_decay: float = 0.0
+    seed: int = 0
+    # execution
+    device: str = "auto"
+    checkpoint_every: int = 500
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "loss_id", str(self.loss_id))
+        object.__setattr__(self, "loss_options", dict(self.loss_options))
+        object.__setattr__(self, "betas", tuple(self.betas))
+        choices = {"regime": REGIMES, "backbone": tuple(BACKBONES), "head": HEADS,
+                   "lr_schedule": LR_SCHEDULES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"RunConfig.{name} must be one of {', '.join(allowed)}, "
+                                 f"got {getattr(self, name)!r}")
+        for name in ("iterations", "batch_size", "checkpoint_every", "short_side", "crop",
+                     "n_crops"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"RunConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"RunConfig.lr must be > 0, got {self.lr}")
+        if self.weight_decay < 0:
+            raise ValueError(f"RunConfig.weight_decay must be >= 0, got {self.weight_decay}")
+        if self.crop > self.short_side:
+            raise ValueError(f"RunConfig.crop {self.crop} exceeds RunConfig.short_side {self.short_side}: "
+                             "the crop is cut from the frame resized to its shorter side")
+        if self.regime == "finetune" and self.n_crops != 1:
+            raise ValueError("RunConfig.n_crops applies to the heads regime (finetune draws a "
+                             "random crop per epoch)")
+
+    # --- derived values ---------------------------------------------------------------------
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of step ``step`` (0-based) under :attr:`lr_schedule`."""
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / self.iterations))
+        return self.lr
+
+    def label(self) -> str:
+        """``ID 6 (theta=position)``: the loss and its options (a study's cell, seeds pooled)."""
+        opts = ", ".join(f"{k}={v}" for k, v in sorted(self.loss_options.items()))
+        name = "learned weighting" if self.loss_id == LEARNED else f"ID {self.loss_id}"
+        return name + (f" ({opts})" if opts else "")
+
+    def for_loss(self, loss_id: str, seed: int | None = None, *, iterations: int | None = None,
+                 **options: Any) -> RunConfig:
+        """This config with another loss and its ``options`` (and seed, and iterations)."""
+        return replace(self, loss_id=str(loss_id), loss_options=dict(options),
+                       seed=self.seed if seed is None else int(seed),
+                       iterations=self.iterations if iterations is None else int(iterations))
+
+    # --- serialisation ----------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON-ready values (what ``run.json`` and ``config.json`` hold)."""
+        return _plain(asdict(self))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> RunConfig:
+        """A config from :meth:`to_dict`'s output; unknown keys raise ``ValueError``."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"not RunConfig fields: {', '.join(unknown)}")
+        return cls(**dict(values))
+
+    def key(self) -> dict[str, Any]:
+        """What the run's results depend on (:meth:`to_dict` without the execution fields and
+        without the dataset's path: a cache key adds the images' own fingerprint instead)."""
+        return {k: v for k, v in self.to_dict().items() if k not in (*_EXECUTION, "dataset")}
+
+    def same_run(self, other: RunConfig) -> list[str]:
+        """Fields in which ``other`` computes something else (empty: resuming is safe)."""
+        a, b = self.to_dict(), other.to_dict()
+        # a run may move between machines (device) when it resumes
+        return sorted(k for k in a if k not in (*_EXECUTION, "device") and a[k] != b[k])
