@@ -19,6 +19,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "geoloss.datasets.cli",
     "geoloss.scenes.cli",
     "geoloss.training_cli",
+    "geoloss.benchmark_cli",
     "geoloss.photogrammetry.cli",
     "geoloss.book",
 )

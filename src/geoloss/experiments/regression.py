@@ -12,19 +12,18 @@ and Adam state) is not kept.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from geoloss import baselines, datasets, evaluate, losses
-from geoloss.cache import cached_dir, stat_fingerprint
+from geoloss import baselines, evaluate, losses
 from geoloss.config import RunConfig
-from geoloss.experiments.stats import aggregate
+from geoloss.experiments.runs import prepare_features, run, run_grid
+from geoloss.experiments.runs import read_table as _table
+from geoloss.experiments.stats import aggregate, t_interval
 from geoloss.losses import BETA, OMEGA, formulation_table
 
 __all__ = ["RunConfig", "baseline_table", "compare_option", "formulation_table", "grid_summary",
@@ -33,18 +32,6 @@ __all__ = ["RunConfig", "baseline_table", "compare_option", "formulation_table",
            "study_summary", "with_thesis"]
 
 _RUNS_VERSION = 4
-
-
-def _table(dataset: str | Path | None) -> pd.DataFrame:
-    if not dataset:
-        raise ValueError("the run config names no dataset (RunConfig(dataset=...))")
-    return datasets.read_dataset(dataset)
-
-
-def _images_fingerprint(table: pd.DataFrame) -> list:
-    """Each image's ``[path, split, size, mtime]`` (a re-split dataset is a new one)."""
-    return [[path, split, size, mtime] for (path, size, mtime), split in
-            zip(stat_fingerprint(table["image"]), table["split"], strict=True)]
 
 
 def loss_run(base: RunConfig, loss_id: str, seed: int, **options: Any) -> RunConfig:
@@ -63,141 +50,25 @@ def study(base: RunConfig, loss_ids: Iterable[str], seeds: Iterable[int],
     return [loss_run(base, i, s, **options) for i in loss_ids for s in seeds]
 
 
-def _run_key(config: RunConfig, table: pd.DataFrame) -> tuple[dict, str]:
-    key = {"images": _images_fingerprint(table), "run": config.key(), "version": _RUNS_VERSION}
-    name = f"{Path(str(config.dataset)).name}-loss{config.loss_id.replace('*', 'star')}-seed{config.seed}"
-    return key, name
+def run_study(configs: Iterable[RunConfig], progress: bool = True, workers: int | None = None,
+              scheduler: Any = None) -> pd.DataFrame:
+    """Every run of ``configs`` (:func:`geoloss.experiments.runs.run_grid`: cached ones read, the
+    rest trained on ``workers`` local processes or the Dask ``scheduler``) → one row per run.
 
-
-def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = False) -> Path:
-    """Train and evaluate one run (cached); returns its folder.
-
-    ``table``: ``config.dataset`` already read (else it is read here). The folder holds
-    ``errors.csv`` (per test frame: position_error_m, rotation_error_deg, failed),
-    ``summary.json`` (:func:`geoloss.evaluate.summary`, ``train_seconds``, the loss ID, seed and
-    options) and the trainer's ``log.jsonl``; a dataset with a ``novel`` split (the suite's second
-    test split, paths no training sequence went) also gets ``errors_novel.csv`` and ``novel_*``
-    statistics.
+    Columns: loss_id, seed, each option, the summary statistics, ``scene``, ``cell`` (the
+    config's label: loss and options, seeds pooled) and ``folder``. A chapter needs every run:
+    if any failed, a :class:`~geoloss.errors.GeolossError` names them (after the others ran).
+    Every run is seeded on its own and reads its features from the shared cache, so the numbers
+    do not depend on ``workers`` beyond float rounding.
     """
-    from geoloss import regimes  # torch
+    from geoloss.errors import GeolossError
 
-    table = _table(config.dataset) if table is None else table
-    key, name = _run_key(config, table)
-    splits = ["test"] + (["novel"] if (table["split"] == "novel").any() else [])
-
-    def build(folder: Path) -> None:
-        import time
-
-        started = time.perf_counter()
-        # the run's only checkpoint is its last: it is not kept, so nothing to resume from
-        checkpoint = regimes.train_run(replace(config, checkpoint_every=config.iterations),
-                                       folder, table, progress=progress)
-        model, _ = regimes.load_run(checkpoint)
-        summary: dict[str, Any] = {"train_seconds": time.perf_counter() - started}
-        for split in splits:
-            predictions = regimes.predict_split(model, config, table, split, progress=progress)
-            suffix = "" if split == "test" else f"_{split}"
-            predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
-                folder / f"errors{suffix}.csv", index=False)
-            prefix = "" if split == "test" else f"{split}_"
-            summary.update({f"{prefix}{k}": v for k, v in evaluate.summary(predictions).to_dict().items()})
-        summary.update({"loss_id": config.loss_id, "seed": config.seed, **config.loss_options})
-        (folder / "summary.json").write_text(json.dumps(summary, indent=1))
-        Path(checkpoint).unlink(missing_ok=True)  # the weights are not needed again
-
-    return cached_dir("loss-runs", key, build, name=name)
-
-
-def prepare_features(config: RunConfig, table: pd.DataFrame | None = None,
-                     progress: bool = False) -> None:
-    """Extract the frozen backbone's features of every split of ``config``'s dataset once (heads
-    regime; cached), before parallel runs, which would otherwise all extract the same features
-    at the same time."""
-    if config.regime != "heads":
-        return
-    from geoloss import features, regimes
-
-    table = _table(config.dataset) if table is None else table
-
-    model = regimes.build_model(config)
-    features.extract_features(model, table, "train", config.short_side, config.crop,
-                              progress=progress, n_crops=config.n_crops, seed=config.seed)
-    for split in ("test", "novel"):
-        if (table["split"] == split).any():
-            features.extract_features(model, table, split, config.short_side, config.crop,
-                                      progress=progress)
-
-
-_WORKER_TABLES: dict[str, pd.DataFrame] = {}
-
-
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one core per worker process
-
-
-def _run_in_worker(config: RunConfig) -> str:
-    # a worker serves one study: its datasets are read once, not once per run
-    path = str(config.dataset)
-    if path not in _WORKER_TABLES:
-        _WORKER_TABLES[path] = _table(path)
-    return str(run(config, _WORKER_TABLES[path]))
-
-
-def run_study(configs: Iterable[RunConfig], progress: bool = True,
-              workers: int | None = None) -> pd.DataFrame:
-    """Every run of ``configs`` (cached ones are read, not retrained) → one row per run.
-
-    Columns: loss_id, seed, each option, the summary statistics, ``cell`` (the config's label:
-    loss and options, seeds pooled) and ``folder``. ``workers``: processes training the uncached
-    runs at once (default: ``$GEOLOSS_WORKERS`` or 1; each uses one core; the longest runs start
-    first). Every run is seeded on its own and reads its features from the shared cache, so the
-    numbers do not depend on ``workers`` beyond float rounding (a worker computes with one
-    thread, the serial path with torch's default).
-    """
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    from tqdm.auto import tqdm
-
-    from geoloss.cache import is_cached
-
-    configs = list(configs)
-    workers = int(workers or os.environ.get("GEOLOSS_WORKERS") or 1)
-    tables = {str(c.dataset): _table(c.dataset) for c in configs}
-    todo = []
-    for c in configs:
-        key, name = _run_key(c, tables[str(c.dataset)])
-        if not is_cached("loss-runs", key, name=name):
-            todo.append(c)
-    with tqdm(total=len(configs), desc="runs", unit="run", disable=not progress) as bar:
-        bar.update(len(configs) - len(todo))
-        if workers > 1 and len(todo) > 1:
-            for c in {(c.dataset, c.regime, c.backbone, c.head, c.short_side, c.crop, c.n_crops): c
-                      for c in todo}.values():
-                prepare_features(c, tables[str(c.dataset)])
-            # longest first, so that no long run starts last while the other worker idles
-            ordered = sorted(todo, key=lambda c: -c.iterations)
-            with ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                                     initializer=_worker_init) as pool:
-                jobs = [pool.submit(_run_in_worker, c) for c in ordered]
-                for job in jobs:
-                    job.result()  # a failed run raises here, after the others were submitted
-                    bar.update(1)
-        else:
-            for c in todo:
-                run(c, tables[str(c.dataset)])
-                bar.update(1)
-    rows = []
-    for c in configs:
-        folder = run(c, tables[str(c.dataset)])  # cached now: reads nothing but the key
-        row = json.loads((folder / "summary.json").read_text())
-        row["cell"] = c.label()
-        row["folder"] = str(folder)
-        rows.append(row)
-    return pd.DataFrame(rows)
+    results, failures = run_grid(configs, workers=workers, scheduler=scheduler, progress=progress)
+    if len(failures):
+        listed = "; ".join(f"{f.scene} {f.cell} seed {f.seed}: {f.error}"
+                           for f in failures.itertuples())
+        raise GeolossError(f"{len(failures)} run(s) failed: {listed}")
+    return results
 
 
 def run_errors(results: pd.DataFrame) -> dict[str, pd.DataFrame]:
@@ -369,7 +240,7 @@ def results_with_baselines(results: pd.DataFrame, config: RunConfig, ids: Iterab
         group = results[results["loss_id"] == loss_id]
         if group.empty or metrics[0] not in group:
             continue
-        (pm, ph), (rm, rh) = (_mean_ci(group[m]) for m in metrics)
+        (pm, ph), (rm, rh) = (t_interval(group[m]) for m in metrics)
         info = losses.IDS[loss_id]
         rows.append({"method": f"ID {loss_id}", "median position m": pm, "± m": ph,
                      "median rotation °": rm, "± °": rh, "seeds": len(group),
@@ -380,13 +251,6 @@ def results_with_baselines(results: pd.DataFrame, config: RunConfig, ids: Iterab
         rows.append({"method": name, "median position m": base.loc[name, "median_position_m"],
                      "median rotation °": base.loc[name, "median_rotation_deg"]})
     return pd.DataFrame(rows).set_index("method")
-
-
-def _mean_ci(values: pd.Series) -> tuple[float, float]:
-    """Mean and 95 % half-width of one metric over seeds."""
-    from geoloss.experiments.stats import t_interval
-
-    return t_interval(values)
 
 
 def study_summary(results: pd.DataFrame, config: RunConfig, default: str = "0",

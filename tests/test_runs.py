@@ -1,0 +1,115 @@
+"""The grid of runs: failures reported per run, local processes and a Dask cluster alike."""
+
+import os
+import signal
+import threading
+import time
+
+import pandas as pd
+import pytest
+
+from geoloss.config import RunConfig
+from geoloss.errors import GeolossError
+from geoloss.experiments import regression as ex
+from geoloss.experiments import runs
+
+from conftest import write_tiny_scene
+
+METRICS = ["median_position_m", "median_rotation_deg"]
+
+
+def tiny(tmp_path, monkeypatch, cache="cache"):
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / cache))
+    root = tmp_path / "scene"
+    if not root.exists():
+        write_tiny_scene(root, 4, (64, 48), seed=0)
+    return RunConfig(dataset=str(root), iterations=3, batch_size=4, short_side=40, crop=32)
+
+
+def test_a_failed_run_is_reported_and_the_others_finish(tmp_path, monkeypatch):
+    base = tiny(tmp_path, monkeypatch)
+    # ID 0 has no θ: the run raises when its loss is built, the other two train
+    configs = [base.for_loss("0", 0), base.for_loss("0", 1, theta="view"), base.for_loss("6", 0)]
+    done, failed = runs.run_grid(configs, workers=1, progress=False)
+    assert list(done["cell"]) == ["ID 0", "ID 6"] and list(done["seed"]) == [0, 0]
+    assert failed.to_dict("records")[0]["cell"] == "ID 0 (theta=view)"
+    assert failed["scene"].tolist() == ["scene"] and "has no option theta" in failed["error"][0]
+    # a chapter needs every run: run_study names the failed ones in one line
+    with pytest.raises(GeolossError, match=r"1 run\(s\) failed: scene ID 0 \(theta=view\) seed 1"):
+        ex.run_study(configs, progress=False)
+
+
+def test_a_dask_task_key_names_the_run_and_differs_per_config(tmp_path, monkeypatch):
+    base = tiny(tmp_path, monkeypatch)
+    a, b = base.for_loss("6", 0), base.for_loss("6", 0, theta="position")
+    assert runs.task_key(a).startswith("run-scene-6-seed0-") and runs.task_key(a) != runs.task_key(b)
+    assert runs.task_key(a) == runs.task_key(base.for_loss("6", 0))
+
+
+@pytest.mark.slow
+def test_a_grid_on_a_dask_cluster_survives_a_killed_worker(tmp_path, monkeypatch):
+    """A LocalCluster of two worker processes; the worker training the long run is SIGKILLed
+    mid-run. Its task is rescheduled, and every run ends with the numbers of a serial grid
+    (runs are seeded and their cache entries written atomically)."""
+    distributed = pytest.importorskip("distributed")
+    base = tiny(tmp_path, monkeypatch, cache="serial")
+    configs = [base.for_loss("0", 0, iterations=150), base.for_loss("6", 0), base.for_loss("0", 1)]
+    serial, _ = runs.run_grid(configs, workers=1, progress=False)
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "dask"))
+    runs.prepare_features(base)  # as run_grid does: the workers then only train
+    killed = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=50) as cluster, \
+            distributed.Client(cluster) as client:
+        long_key = runs.task_key(configs[0])
+
+        def kill_the_long_run():
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not killed:
+                for address, keys in client.processing().items():
+                    if long_key in keys:
+                        time.sleep(0.5)  # well inside its training
+                        pid = client.run(os.getpid, workers=[address])[address]
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(address)
+                        return
+                time.sleep(0.05)
+
+        killer = threading.Thread(target=kill_the_long_run, daemon=True)
+        killer.start()
+        done, failed = runs.run_grid(configs, scheduler=client, progress=False)
+        killer.join(timeout=5)
+    assert killed, "the long run finished before its worker could be killed"
+    assert failed.empty
+    pd.testing.assert_frame_equal(done[METRICS], serial[METRICS])
+
+
+def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, monkeypatch, capsys):
+    from geoloss import cli
+    from geoloss.benchmark_cli import _METHODS
+    from geoloss.experiments import benchmark
+
+    assert set(_METHODS) == set(benchmark.METHODS)  # the CLI's choices, without importing torch
+    base = tiny(tmp_path, monkeypatch)
+    grid = benchmark.benchmark_grid({"tiny": base.dataset}, ["posenet", "geometric", "lstm"], [0, 1], base)
+    assert [(m, c.loss_id, c.head, c.seed) for _, m, c in grid[:3]] == [
+        ("posenet", "0", "posenet", 0), ("posenet", "0", "posenet", 1), ("geometric", "learned", "posenet", 0)]
+    assert grid[-1][2].head == "lstm"
+    with pytest.raises(ValueError, match="unknown method resnet; known: posenet"):
+        benchmark.benchmark_grid({"tiny": base.dataset}, ["resnet"], [0], base)
+    runs_, failed = benchmark.run_benchmark({"tiny": base.dataset}, ["posenet", "geometric"], [0],
+                                            base, progress=False)
+    assert failed.empty and list(runs_["method"]) == ["posenet", "geometric"]
+    table = benchmark.median_table(runs_)
+    assert table.loc[("tiny", "geometric"), "seeds"] == 1
+    # the CLI: the same grid (cached now), printed per scene and method; --csv keeps the runs
+    code = cli.main(["benchmark", base.dataset, "--methods", "posenet", "geometric", "--seeds", "0",
+                     "--iterations", "3", "--batch-size", "4", "--head", "posenet",
+                     "--no-start-at-mean", "--lr", "1e-4", "--lr-schedule", "constant",
+                     "--weight-decay", "0", "--short-side", "40", "--crop", "32", "--quiet",
+                     "--csv", str(tmp_path / "runs.csv")])
+    out = capsys.readouterr().out
+    assert code == 0 and "geometric" in out and "median position m" in out
+    printed = pd.read_csv(tmp_path / "runs.csv")
+    assert list(printed["median_position_m"]) == list(runs_["median_position_m"])  # the cached runs
