@@ -64,3 +64,23 @@ def test_thesis_line_citations_hold_the_cited_numbers():
         assert f"${row['registered']}$" in lines[row["line"] - 1], row
     for row in thesis.THESIS_FEATURE_RICH:
         assert f"${row['position_m']:.2f}$m" in lines[row["line"] - 1], row
+    for row in thesis.benchmark_results().itertuples():
+        cell = (f"{row.position_m:{f}}m, " for f in (".2f", ".1f"))
+        line = lines[row.line - 1].replace("$", "").replace("\\bm{", "").replace("}", "")
+        assert any(c in line for c in cell), row
+    for avg in thesis.THESIS_BENCHMARK_AVERAGES.values():
+        assert lines[avg["line"] - 1].strip().startswith("Average"), avg
+
+
+def test_thesis_benchmark_rows_give_the_averages_the_thesis_prints():
+    # the printed averages are the means of the printed cells: a typo in a cell shows up here
+    # (tolerance: the cells' and the average's rounding, 0.005 m / 0.05° each)
+    rows = thesis.benchmark_results()
+    assert len(rows) == 80 and set(rows.method) == set(thesis.THESIS_METHODS)
+    for dataset, avg in thesis.THESIS_BENCHMARK_AVERAGES.items():
+        group = rows[(rows.dataset == dataset) & rows.scene.isin(avg["scenes"])]
+        for method, (m, deg) in ((k, v) for k, v in avg.items() if k in thesis.THESIS_METHODS):
+            cells = group[group.method == method]
+            assert len(cells) == len(avg["scenes"]), (dataset, method)
+            assert cells.position_m.mean() == pytest.approx(m, abs=0.011), (dataset, method)
+            assert cells.rotation_deg.mean() == pytest.approx(deg, abs=0.11), (dataset, method)
