@@ -103,6 +103,10 @@ def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, mon
     assert failed.empty and list(runs_["method"]) == ["posenet", "geometric"]
     table = benchmark.median_table(runs_)
     assert table.loc[("tiny", "geometric"), "seeds"] == 1
+    cost = benchmark.cost_table(runs_, base, batch_sizes=(1, 2), n_runs=2)
+    assert list(cost.index) == ["posenet", "geometric"]
+    assert (cost["inference ms/frame (batch 1)"] > 0).all() and (cost["model MB"] > 1).all()
+    assert cost.loc["posenet", "training s (mean)"] == pytest.approx(runs_["train_seconds"][0])
     # the CLI: the same grid (cached now), printed per scene and method; --csv keeps the runs
     code = cli.main(["benchmark", base.dataset, "--methods", "posenet", "geometric", "--seeds", "0",
                      "--iterations", "3", "--batch-size", "4", "--head", "posenet",

@@ -19,7 +19,7 @@ from geoloss.config import LEARNED, RunConfig
 from geoloss.experiments.runs import run_grid
 from geoloss.experiments.stats import t_interval
 
-__all__ = ["METHODS", "Method", "benchmark_grid", "median_table", "run_benchmark"]
+__all__ = ["METHODS", "Method", "benchmark_grid", "cost_table", "median_table", "run_benchmark"]
 
 
 @dataclass(frozen=True)
@@ -87,3 +87,30 @@ def median_table(runs: pd.DataFrame, split: str = "test") -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["scene", "method", "median position m", "± m",
                                        "median rotation °", "± °", "seeds"]).set_index(
         ["scene", "method"])
+
+
+def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | None = None,
+               batch_sizes: Iterable[int] = (1, 32), n_runs: int = 10) -> pd.DataFrame:
+    """What each method costs: mean training time of its runs (s, in the runs' regime), the full
+    model's inference time per frame on images at each batch size (ms; this process' torch
+    threads, :func:`geoloss.evaluate.latency`), peak inference memory at batch 1 (MiB, the rise
+    of the resident set, :func:`geoloss.evaluate.peak_memory`) and the model's size (MB of
+    parameters and buffers). Rows: the methods of ``runs`` (or ``methods``)."""
+    from geoloss import evaluate, regimes
+
+    names = list(methods) if methods is not None else list(dict.fromkeys(runs["method"]))
+    shape = (base.crop, base.crop)
+    rows = []
+    for name in names:
+        model = regimes.build_model(replace(METHODS[name].make(base), regime="finetune"))
+        row: dict[str, Any] = {"method": name, "thesis name": METHODS[name].thesis_name}
+        trained = runs.loc[runs["method"] == name, "train_seconds"] if len(runs) else []
+        row["training s (mean)"] = float(pd.Series(trained).mean()) if len(trained) else None
+        for b in batch_sizes:
+            ms = evaluate.latency(model, (b, 3, *shape), n_warmup=2, n_runs=n_runs)
+            row[f"inference ms/frame (batch {b})"] = ms["ms_per_frame_median"]
+        memory = evaluate.peak_memory(model, (1, 3, *shape))
+        row["peak inference MiB"] = memory["peak_bytes"] / 2**20
+        row["model MB"] = memory["param_bytes"] / 1e6
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("method")
