@@ -118,3 +118,24 @@ def test_typed_results_catches_a_typed_number_and_spares_the_thesis(tmp_path):
     path.write_text(json.dumps(nb))
     found = book.typed_results(path)
     assert found == ["x.ipynb cell 0: Our network reaches 0.31 m on Chess."]
+
+
+def test_a_profile_scheduler_sends_the_chapters_grids_to_dask(tmp_path, monkeypatch):
+    from geoloss.experiments import runs
+
+    layout = book.BookLayout(tmp_path)
+    layout.params.mkdir(parents=True)
+    (layout.params / "cluster.yaml").write_text("scheduler: tcp://head:8786\nnotebooks: {}\n")
+    assert book.profile_environment("cluster", layout) == {"GEOLOSS_SCHEDULER": "tcp://head:8786"}
+    (layout.params / "plain.yaml").write_text("notebooks: {}\n")
+    assert book.profile_environment("plain", layout) == {}
+    (layout.params / "bad.yaml").write_text("scheduler: 8786\n")
+    with pytest.raises(GeolossError, match=r"bad.yaml: 'scheduler' must be a Dask scheduler address"):
+        book.profile_environment("bad", layout)
+    # the grids read it: with $GEOLOSS_SCHEDULER set, the executor is Dask's (not started here)
+    monkeypatch.setenv("GEOLOSS_SCHEDULER", "tcp://head:8786")
+    made = []
+    monkeypatch.setattr(runs, "DaskExecutor", lambda scheduler: made.append(scheduler) or "dask")
+    assert runs.executor(workers=2) == "dask" and made == ["tcp://head:8786"]
+    monkeypatch.delenv("GEOLOSS_SCHEDULER")
+    assert isinstance(runs.executor(workers=2), runs.LocalProcesses)

@@ -210,7 +210,9 @@ def test_parallel_runs_give_the_numbers_of_serial_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "parallel"))
     parallel = ex.run_study(runs, progress=False, workers=2)
     cols = ["median_position_m", "median_rotation_deg"]
-    pd.testing.assert_frame_equal(serial[cols], parallel[cols])
+    # a worker computes with one thread, the serial path with torch's default (2 here): matrix
+    # products split differently, so the last bits differ and grow over the steps (≤ 0.1 %)
+    pd.testing.assert_frame_equal(serial[cols], parallel[cols], rtol=1e-3)
 
 
 def test_feature_rich_verdict_judges_each_error(monkeypatch):

@@ -54,7 +54,14 @@ def test_a_grid_on_a_dask_cluster_survives_a_killed_worker(tmp_path, monkeypatch
     distributed = pytest.importorskip("distributed")
     base = tiny(tmp_path, monkeypatch, cache="serial")
     configs = [base.for_loss("0", 0, iterations=150), base.for_loss("6", 0), base.for_loss("0", 1)]
-    serial, _ = runs.run_grid(configs, workers=1, progress=False)
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as a Dask task computes: then the numbers can be compared exactly
+    try:
+        serial, _ = runs.run_grid(configs, workers=1, progress=False)
+    finally:
+        torch.set_num_threads(threads)
 
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "dask"))
     runs.prepare_features(base)  # as run_grid does: the workers then only train

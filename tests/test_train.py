@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -177,7 +178,7 @@ def test_cosine_schedule_decays_to_zero_and_is_a_function_of_the_step():
 
 
 def test_resume_is_bit_exact_under_the_cosine_schedule(setup_ns, tmp_path):
-    from dataclasses import replace
+
 
     config = replace(setup_ns["CONFIG"], iterations=60, lr_schedule="cosine", weight_decay=1e-3)
     data = setup_ns["make_data"]()
@@ -195,7 +196,7 @@ def test_resume_is_bit_exact_under_the_cosine_schedule(setup_ns, tmp_path):
 
 def test_learned_weighting_is_saved_and_resumed_bit_exactly(setup_ns, tmp_path):
     # Geometric PoseNet's s_x, s_q are trained with the model: a resumed run must restore them
-    from dataclasses import replace
+
 
     config = replace(setup_ns["CONFIG"], iterations=60, loss_id="learned")
     data = setup_ns["make_data"]()
@@ -214,3 +215,38 @@ def test_learned_weighting_is_saved_and_resumed_bit_exactly(setup_ns, tmp_path):
     a = tr.load_checkpoint(tmp_path / "resumed" / tr.CHECKPOINT)["model"]
     b = tr.load_checkpoint(tmp_path / "clean" / tr.CHECKPOINT)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_on_a_frozen_backbone_the_final_regressor_trains_the_same_without_the_auxiliary_ones(tmp_path):
+    """Every formulation is a sum of per-regressor terms and terms of the final regressor, so on
+    cached taps (no shared parameter) the final regressor's training does not depend on the
+    auxiliary ones: with dropout off, its weights after training alone equal those after
+    training with all three, bit for bit (why the heads regime trains the final one alone)."""
+    from geoloss import models
+    from geoloss.features import HeadModel
+
+    gen = torch.Generator().manual_seed(0)
+    n = 40
+    taps = (torch.randn(n, 80, 4, 4, generator=gen), torch.randn(n, 112, 4, 4, generator=gen),
+            torch.randn(n, 1280, 7, 7, generator=gen))
+    p = torch.randn(n, 3, generator=gen)
+    q = torch.nn.functional.normalize(torch.randn(n, 4, generator=gen), dim=1)
+    data = tr.FeatureSet(taps, p, q)
+    config = RunConfig(loss_id="6", loss_options={"beta": (100.0, 100.0, 400.0)}, iterations=12,
+                       batch_size=8, lr=1e-3, device="cpu", lr_schedule="cosine", weight_decay=1e-4)
+    finals = []
+    for final_only in (False, True):
+        model = models.build("efficientnet-lite0", head="spatial", seed=0, freeze_backbone=True,
+                             pretrained=False, dropout=0.0, aux_dropout=0.0)
+        model.heads.final.position.input_dropout.p = model.heads.final.position.dropout.p = 0.0
+        model.heads.final.rotation.input_dropout.p = model.heads.final.rotation.dropout.p = 0.0
+        out = tmp_path / str(final_only)
+        tr.train(HeadModel(model, final_only=final_only), data, config, out, progress=False,
+                 final_regressor_only=final_only)
+        finals.append(model.heads.final.state_dict())
+        log = tr.read_log(out)
+        assert "rotation_3" in log and ("rotation_1" in log) != final_only
+    assert all(torch.equal(finals[0][k], finals[1][k]) for k in finals[0])
+    with pytest.raises(ValueError, match="couples the regressors"):
+        tr.train(HeadModel(model, final_only=True), data, replace(config, loss_id="learned", loss_options={}),
+                 tmp_path / "learned", progress=False, final_regressor_only=True)

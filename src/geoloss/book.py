@@ -94,6 +94,21 @@ def load_profile(profile: str, layout: BookLayout | None = None) -> dict[str, An
     return data
 
 
+def profile_environment(profile: str, layout: BookLayout | None = None) -> dict[str, str]:
+    """Environment the chapters run under at ``profile``: ``scheduler: tcp://HOST:8786`` in the
+    profile sends every chapter's grid of runs to that Dask scheduler (``$GEOLOSS_SCHEDULER``,
+    :func:`geoloss.experiments.runs.executor`)."""
+    data = load_profile(profile, layout)
+    scheduler = data.get("scheduler")
+    if scheduler is None:
+        return {}
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        path = (layout or BookLayout.default()).params / f"{profile}.yaml"
+        raise GeolossError(f"{path}: 'scheduler' must be a Dask scheduler address such as "
+                           f"tcp://HOST:8786, got {scheduler!r}")
+    return {"GEOLOSS_SCHEDULER": scheduler.strip()}
+
+
 def notebook_parameter_names(notebook: Path) -> list[str]:
     """The names a notebook's ``parameters`` cell assigns (what papermill can set)."""
     import ast
@@ -275,10 +290,9 @@ def execute_notebooks(
 ) -> list[dict[str, Any]]:
     """Execute the chapters at ``profile``; returns one row per notebook (name, seconds, status).
 
-    A chapter whose :func:`execution_key` is unchanged is skipped unless ``force``.
+    A chapter whose :func:`execution_key` is unchanged is skipped unless ``force``. A profile's
+    ``scheduler:`` (:func:`profile_environment`) holds while they run.
     """
-    from tqdm.auto import tqdm
-
     layout = layout or BookLayout.default()
     check_profile(profile, layout)  # a typo stops the build before any notebook runs
     chapters = chapter_names(layout)
@@ -287,6 +301,24 @@ def execute_notebooks(
         raise GeolossError(f"unknown chapter {unknown[0]!r} (--only); the chapters are {', '.join(chapters)}")
     names = names or chapters
     rows = []
+    env = profile_environment(profile, layout)
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the kernels papermill starts inherit it
+    try:
+        _execute_each(profile, names, force, layout, progress, rows)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return rows
+
+
+def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayout,
+                  progress: bool, rows: list[dict[str, Any]]) -> None:
+    from tqdm.auto import tqdm
+
     bar = tqdm(names, desc=f"notebooks ({profile})", unit="nb", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
@@ -299,7 +331,6 @@ def execute_notebooks(
         seconds = execute_notebook(layout.notebooks / f"{name}.ipynb", out, params, key)
         rows.append({"notebook": name, "seconds": round(seconds, 1), "status": "executed"})
         bar.write(f"  {name}: {seconds:.1f} s")
-    return rows
 
 
 def build_html(layout: BookLayout | None = None, strict: bool = True) -> Path:

@@ -240,13 +240,19 @@ class HeadModel(nn.Module):
     features_NC)`` (what :class:`~geoloss.train.FeatureSet` batches). The heads module is the
     model's own (training this trains the model's heads). The state dict's keys are the
     model's ``heads.*`` keys, so a checkpoint of this loads into the full model.
+    ``final_only``: ``forward`` runs the final regressor alone (lists of one output), for a loss
+    on it alone (:class:`~geoloss.losses.FinalRegressorLoss`).
     """
 
-    def __init__(self, model: PoseRegressor | nn.Module) -> None:
+    def __init__(self, model: PoseRegressor | nn.Module, final_only: bool = False) -> None:
         super().__init__()
         self.heads = model.heads if isinstance(model, PoseRegressor) else model
+        self.final_only = final_only
 
     def forward(self, taps: Any) -> tuple[list[Tensor], list[Tensor]]:
+        if self.final_only:
+            p_N3, q_N4 = self.heads.final(Taps(*taps).features_NC)
+            return [p_N3], [q_N4]
         return self.heads(Taps(*taps))
 
     def predict(self, taps: Any) -> tuple[Tensor, Tensor]:

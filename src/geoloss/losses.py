@@ -53,6 +53,7 @@ Numerics and conventions (our choices, also in each docstring):
 from __future__ import annotations
 
 import inspect
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -66,6 +67,7 @@ __all__ = [
     "IDS",
     "OMEGA",
     "LearnedWeighting",
+    "FinalRegressorLoss",
     "Loss",
     "LossInfo",
     "get",
@@ -447,6 +449,38 @@ class Loss:
                  q: Tensor) -> tuple[Tensor, Terms]:
         """``(total, terms)`` for the regressors' outputs ``p_hat``, ``q_hat`` (lists of N×3, N×4)."""
         return _FUNCTIONS[self.loss_id](p_hat, q_hat, p, q, **self.options)
+
+    def final_regressor(self) -> FinalRegressorLoss:
+        """This loss on the final regressor alone (see :class:`FinalRegressorLoss`)."""
+        return FinalRegressorLoss(self)
+
+
+class FinalRegressorLoss:
+    """A :class:`Loss` on the final regressor alone: ``p_hat``, ``q_hat`` hold one output each,
+    weighted by the final regressor's ω_3, β_3 (the given options' last weights).
+
+    Every formulation of ``tab:lossforms`` is a sum of per-regressor terms (ω_i‖p̂_i − p‖,
+    β_i‖q̂_i − q‖) and terms of the final regressor (d = p̂_3 − p), so when the regressors share
+    no parameter — PoseNet's heads on a frozen backbone — the final regressor's gradient, and so
+    its training, is the same as under the full loss. Terms are named as the full loss names the
+    final regressor's (``position_3``, ``rotation_3``).
+    """
+
+    def __init__(self, loss: Loss) -> None:
+        parameters = inspect.signature(_FUNCTIONS[loss.loss_id]).parameters
+        options = dict(loss.options)
+        for name, default in (("omega", OMEGA), ("beta", BETA)):
+            if name in parameters:
+                weights = tuple(options.get(name, default))
+                options[name] = weights[-1:]
+        self.loss_id = loss.loss_id
+        self.inner = Loss(loss.loss_id, options)
+        self.n_full = len(tuple(loss.options.get("omega", OMEGA)))
+
+    def __call__(self, p_hat: PoseList, q_hat: PoseList, p: Tensor,
+                 q: Tensor) -> tuple[Tensor, Terms]:
+        total, terms = self.inner(p_hat, q_hat, p, q)
+        return total, {re.sub(r"_1$", f"_{self.n_full}", k): v for k, v in terms.items()}
 
 
 def get(loss_id: int | str, **options: Any) -> Loss:

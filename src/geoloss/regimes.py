@@ -1,8 +1,10 @@
 """The two training regimes of a :class:`~geoloss.config.RunConfig`, beside the trainer.
 
 * ``heads`` (the CPU regime): the backbone is frozen, its taps over the training frames are
-  extracted once and cached (:func:`geoloss.features.extract_features`), and the three
-  regressors are trained on them (:func:`train_heads`);
+  extracted once and cached (:func:`geoloss.features.extract_features`), and the regressors are
+  trained on them (:func:`train_heads`) — the final one alone for a loss of ``tab:lossforms``
+  (the auxiliary ones share no parameter with it, so they cannot change its training; they keep
+  their initial weights), all three for learned weighting;
 * ``finetune`` (the thesis' setting): the whole network is trained on images with a random crop
   per epoch (:func:`train_finetune`; a GPU job).
 
@@ -25,7 +27,7 @@ import torch
 
 from geoloss import models
 from geoloss.cache import atomic_write_bytes
-from geoloss.config import RunConfig
+from geoloss.config import LEARNED, RunConfig
 from geoloss.errors import GeolossError
 from geoloss.features import HeadModel, extract_features, pose_dataset, weights_fingerprint
 from geoloss.geometry import chordal_mean
@@ -108,6 +110,7 @@ def train_heads(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,
     :func:`~geoloss.features.extract_features` (``config.n_crops`` crops per frame). With
     ``config.start_at_mean`` the regressors start at the mean training pose
     (:meth:`~geoloss.models.heads.PoseHeads.start_at`; position mean, chordal mean rotation).
+    The final regressor trains alone unless the loss is learned weighting (module docs).
     """
     if config.regime != "heads":
         raise ValueError(f"train_heads runs the heads regime, not {config.regime!r}")
@@ -125,8 +128,13 @@ def train_heads(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,
     if config.start_at_mean:
         model.heads.start_at(features.p_N3.mean(0),
                              torch.from_numpy(chordal_mean(features.q_N4.numpy())).float())
-    return train(HeadModel(model), features.feature_set(), config, out_dir, resume=resume,
-                 progress=progress)
+    # On a frozen backbone the auxiliary regressors share no parameter with the final one, and
+    # every loss of tab:lossforms is a sum of per-regressor terms and terms of the final one: the
+    # auxiliary regressors cannot change how the final regressor (the one evaluated) trains, and
+    # would cost a third of every step. Learned weighting couples them (s_x, s_q): all three train.
+    final_only = config.loss_id != LEARNED
+    return train(HeadModel(model, final_only=final_only), features.feature_set(), config,
+                 out_dir, resume=resume, progress=progress, final_regressor_only=final_only)
 
 
 def train_finetune(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,

@@ -152,14 +152,17 @@ def _truncate_log(path: Path, step: int) -> None:
 
 def train(
     model: nn.Module, data: BatchSource, config: RunConfig, out_dir: str | Path,
-    resume: bool = False, progress: bool = True,
+    resume: bool = False, progress: bool = True, final_regressor_only: bool = False,
 ) -> Path:
     """Train ``model`` on ``data``; returns the final checkpoint's path (see module docs).
 
     ``resume=True`` continues from ``out_dir/checkpoint.pt`` if it exists (same config), else
     starts afresh. The loss is ``losses.build(config.loss_id, **config.loss_options)``; one
     with parameters (:class:`~geoloss.losses.LearnedWeighting`: s_x, s_q) is trained too, and
-    its parameters are saved in the checkpoint and restored on resume.
+    its parameters are saved in the checkpoint and restored on resume. ``final_regressor_only``:
+    ``model`` returns the final regressor alone and the loss is
+    :meth:`~geoloss.losses.Loss.final_regressor` (a formulation of ``tab:lossforms``, not
+    learned weighting, whose s_x, s_q couple the regressors).
     """
     from tqdm.auto import tqdm
 
@@ -169,6 +172,11 @@ def train(
     ckpt_path, log_path = out / CHECKPOINT, out / LOG
     device = resolved_device(config)
     loss_fn = losses.build(config.loss_id, **config.loss_options)
+    if final_regressor_only:
+        if not isinstance(loss_fn, losses.Loss):
+            raise ValueError(f"loss {config.loss_id!r} couples the regressors; it cannot train "
+                             "the final one alone")
+        loss_fn = loss_fn.final_regressor()
     model.to(device)
     params = list(model.parameters())
     if isinstance(loss_fn, nn.Module):
