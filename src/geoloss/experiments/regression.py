@@ -31,8 +31,6 @@ __all__ = ["RunConfig", "baseline_table", "compare_option", "formulation_table",
            "pooled_errors", "prepare_features", "results_with_baselines", "run", "run_errors", "run_study", "study",
            "study_summary", "with_thesis"]
 
-_RUNS_VERSION = 4
-
 
 def loss_run(base: RunConfig, loss_id: str, seed: int, **options: Any) -> RunConfig:
     """``base`` (a chapter's config) with loss ``loss_id``, its ``options`` and ``seed``;
