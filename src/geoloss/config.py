@@ -25,7 +25,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-__all__ = ["BACKBONES", "HEADS", "LEARNED", "LR_SCHEDULES", "REGIMES", "RunConfig", "preprocessing"]
+__all__ = ["BACKBONES", "HEADS", "LEARNED", "LR_SCHEDULES", "REGIMES", "RESUMABLE", "RunConfig",
+           "preprocessing"]
 
 REGIMES = ("heads", "finetune")
 LR_SCHEDULES = ("constant", "cosine")
@@ -47,6 +48,9 @@ BACKBONES: dict[str, dict[str, Any]] = {
 #: fields that say how a run is executed, not what it computes (a checkpoint interval does not
 #: change the weights: resume is bit-exact), so they are not part of :meth:`RunConfig.key`
 _EXECUTION = ("checkpoint_every",)
+#: fields that may differ when a run is resumed: those, and the device (a run may move between
+#: machines)
+RESUMABLE = (*_EXECUTION, "device")
 
 
 def preprocessing(backbone: str) -> dict[str, Any]:
@@ -171,5 +175,4 @@ class RunConfig:
     def same_run(self, other: RunConfig) -> list[str]:
         """Fields in which ``other`` computes something else (empty: resuming is safe)."""
         a, b = self.to_dict(), other.to_dict()
-        # a run may move between machines (device) when it resumes
-        return sorted(k for k in a if k not in (*_EXECUTION, "device") and a[k] != b[k])
+        return sorted(k for k in a if k not in RESUMABLE and a[k] != b[k])

@@ -27,7 +27,7 @@ import torch
 
 from geoloss import models
 from geoloss.cache import atomic_write_bytes
-from geoloss.config import LEARNED, RunConfig
+from geoloss.config import LEARNED, RESUMABLE, RunConfig
 from geoloss.errors import GeolossError
 from geoloss.features import HeadModel, extract_features, pose_dataset, weights_fingerprint
 from geoloss.geometry import chordal_mean
@@ -44,8 +44,6 @@ __all__ = ["RUN_INFO", "build_model", "evaluate_run", "load_run", "predict_split
 RUN_INFO = "run.json"
 #: run.json keys besides the config's fields
 _EXTRA = ("model_seed", "weights")
-#: keys that may differ when a run is resumed (they do not change what it computes)
-_RESUMABLE = ("checkpoint_every", "device")
 
 
 def build_model(config: RunConfig) -> PoseRegressor:
@@ -61,7 +59,7 @@ def write_run_info(out_dir: str | Path, info: dict[str, Any], resume: bool = Fal
     if resume and path.is_file():
         old = json.loads(path.read_text())
         diff = sorted(k for k in set(old) | set(info)
-                      if k not in _RESUMABLE and old.get(k) != info.get(k))
+                      if k not in RESUMABLE and old.get(k) != info.get(k))
         if diff:
             raise GeolossError(f"{path}: the run was started with other settings "
                                f"({', '.join(diff)}); not resuming")
