@@ -15,3 +15,4 @@ parts:
     chapters:
       - file: chapters/2.1-loss-formulations
       - file: chapters/2.2-hyperparameters
+      - file: chapters/2.3-benchmark

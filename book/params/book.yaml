@@ -17,6 +17,17 @@ notebooks:
     scales: [0.5, 2.0]
     iterations: 600
     lr: 0.001
+  2.3-benchmark:
+    # tab:benchresults1's 7Scenes and Cambridge Average¹ scenes and tab:benchresults2's five:
+    # 16 scenes × 2 losses × 3 seeds; the other three regressors on Chess (their cost: 2-4× a
+    # PoseNet run each); Chess at 2.1's scale so that 2.1's ID 0 and ID 6 runs are reused
+    scenes: [chess, fire, heads, office, pumpkin, redkitchen, stairs, kingscollege, oldhospital, shopfacade, stmaryschurch, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
+    frame_scales: {chess: 0.25}
+    other_scenes: [chess]
+    seeds: [0, 1, 2]
+    iterations: 600
+    lr: 0.001
+    cost_batch: 32
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}

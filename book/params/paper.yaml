@@ -29,6 +29,19 @@ notebooks:
     lr_schedule: constant
     weight_decay: 0.0
     start_at_mean: false
+  2.3-benchmark:
+    scenes: [chess, fire, heads, office, pumpkin, redkitchen, stairs, greatcourt, kingscollege, oldhospital, shopfacade, stmaryschurch, street, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich]
+    other_scenes: null     # every method on every scene
+    regime: finetune
+    seeds: [0, 1, 2]
+    iterations: 30000
+    lr: 0.0001
+    backbone: googlenet
+    head: posenet
+    lr_schedule: constant
+    weight_decay: 0.0
+    start_at_mean: false
+    cost_batch: 75
   0.2-building-photogrammetry: {frames: 200, camera_scale: 0.25, stride: 5}
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, regime: finetune, backbone: googlenet, head: posenet, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}

@@ -8,3 +8,4 @@ notebooks:
   0.3-room-photogrammetry-plain: {}
   1.1-room-photogrammetry-rich: {timing_frames: [20], timing_sequences: 2}  # exercises every matcher
   scenes: {sfm_frames: 60, sfm_size: 320}
+  2.3-benchmark: {}  # the notebook's defaults: 3 scenes, every method on one, 10 iterations

@@ -36,6 +36,7 @@ __all__ = [
     "errors",
     "latency",
     "peak_memory",
+    "peak_training_memory",
     "predict",
     "summary",
     "summary_table",
@@ -319,6 +320,39 @@ def _maxrss_bytes() -> int:
     return int(rss) if sys.platform == "darwin" else int(rss) * 1024
 
 
+def _peak_rises(fn: Any, dev: torch.device, n_runs: int) -> tuple[list[int], str | None]:
+    """The memory each of ``n_runs`` calls of ``fn()`` newly touched (bytes; see
+    :func:`peak_memory`), and how it was measured."""
+    import torch
+
+    peaks: list[int] = []
+    method = None
+    for _ in range(n_runs):
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+            torch.cuda.reset_peak_memory_stats(dev)
+            before = torch.cuda.memory_allocated(dev)
+            fn()
+            torch.cuda.synchronize(dev)
+            peaks.append(torch.cuda.max_memory_allocated(dev) - before)
+            method = "torch.cuda.max_memory_allocated"
+        elif _reset_peak_rss() and _proc_status_bytes("VmRSS") is not None:
+            before = _proc_status_bytes("VmRSS") or 0
+            fn()
+            peaks.append(max((_proc_status_bytes("VmHWM") or 0) - before, 0))
+            method = "VmHWM rise (/proc/self/clear_refs)"
+        else:
+            before = _maxrss_bytes()
+            fn()
+            peaks.append(max(_maxrss_bytes() - before, 0))
+            method = "ru_maxrss rise (lower bound)"
+    return peaks, method
+
+
+def _param_bytes(model: Any) -> int:
+    return int(sum(t.numel() * t.element_size() for t in [*model.parameters(), *model.buffers()]))
+
+
 def peak_memory(model: Any, input_shape: tuple[int, ...] = (1, 3, 224, 224), n_runs: int = 3,
                 device: str | torch.device | None = None) -> dict[str, Any]:
     """Peak memory of inference (eval, ``inference_mode``) at ``input_shape``, in bytes.
@@ -342,35 +376,45 @@ def peak_memory(model: Any, input_shape: tuple[int, ...] = (1, 3, 224, 224), n_r
     model.to(dev)
     x = torch.randn(input_shape, generator=torch.Generator().manual_seed(0)).to(dev)
     fn = _forward(model)
-    param_bytes = sum(t.numel() * t.element_size()
-                      for t in [*model.parameters(), *model.buffers()])
     was_training = model.training
     model.eval()
-    peaks: list[int] = []
     try:
         with torch.inference_mode():
-            for _ in range(n_runs):
-                if dev.type == "cuda":
-                    torch.cuda.synchronize(dev)
-                    torch.cuda.reset_peak_memory_stats(dev)
-                    before = torch.cuda.memory_allocated(dev)
-                    fn(x)
-                    torch.cuda.synchronize(dev)
-                    peaks.append(torch.cuda.max_memory_allocated(dev) - before)
-                    method = "torch.cuda.max_memory_allocated"
-                elif _reset_peak_rss() and _proc_status_bytes("VmRSS") is not None:
-                    before = _proc_status_bytes("VmRSS") or 0
-                    fn(x)
-                    peaks.append(max((_proc_status_bytes("VmHWM") or 0) - before, 0))
-                    method = "VmHWM rise (/proc/self/clear_refs)"
-                else:
-                    before = _maxrss_bytes()
-                    fn(x)
-                    peaks.append(max(_maxrss_bytes() - before, 0))
-                    method = "ru_maxrss rise (lower bound)"
+            peaks, method = _peak_rises(lambda: fn(x), dev, n_runs)
     finally:
         model.train(was_training)
     return {"peak_bytes": int(max(peaks)) if peaks else 0,
             "peak_warm_bytes": int(max(peaks[1:])) if len(peaks) > 1 else None,
-            "param_bytes": int(param_bytes), "batch_size": int(input_shape[0]),
-            "device": str(dev), "method": method if peaks else None}
+            "param_bytes": _param_bytes(model), "batch_size": int(input_shape[0]),
+            "device": str(dev), "method": method}
+
+
+def peak_training_memory(model: Any, input_shape: tuple[int, ...] = (32, 3, 224, 224),
+                         n_steps: int = 2, device: str | torch.device | None = None) -> dict[str, Any]:
+    """Peak memory of training steps of the whole network (forward of all regressors,
+    backward, an Adam step; the loss is ``Σ_i ‖p̂_i‖² + ‖q̂_i‖²``: every loss of
+    :mod:`geoloss.losses` needs the same activations) at ``input_shape``, in bytes, measured
+    as :func:`peak_memory`: ``peak_bytes`` (the first step, which also allocates Adam's two
+    moments per weight), ``param_bytes``. The model's weights are left as they were."""
+    import copy
+
+    import torch
+
+    dev = _model_device(model, device)
+    net = copy.deepcopy(model).to(dev).train()
+    for prm in net.parameters():
+        prm.requires_grad_(True)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-6)
+    x = torch.randn(input_shape, generator=torch.Generator().manual_seed(0)).to(dev)
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        p_hat, q_hat = net(x)
+        p_hat = p_hat if isinstance(p_hat, list | tuple) else [p_hat]
+        q_hat = q_hat if isinstance(q_hat, list | tuple) else [q_hat]
+        sum(p.pow(2).sum() + q.pow(2).sum() for p, q in zip(p_hat, q_hat, strict=True)).backward()
+        optimizer.step()
+
+    peaks, method = _peak_rises(step, dev, n_steps)
+    return {"peak_bytes": int(max(peaks)) if peaks else 0, "param_bytes": _param_bytes(net),
+            "batch_size": int(input_shape[0]), "device": str(dev), "method": method}

@@ -207,11 +207,16 @@ def load_run(checkpoint: str | Path) -> tuple[PoseRegressor, dict[str, Any]]:
 
 def predict_split(model: PoseRegressor, config: RunConfig, table: pd.DataFrame, split: str, *,
                   batch_size: int = 32, progress: bool = False,
-                  root: str | Path | None = None) -> pd.DataFrame:
+                  root: str | Path | None = None, mc_samples: int | None = None) -> pd.DataFrame:
     """Per-frame predictions and errors (:func:`geoloss.evaluate.predict`) of a trained model on
     ``split`` (``"test"``, ``"novel"``, ``"train"``, ``"all"``): a heads run on the split's cached
-    centre-crop features, a finetune run on the centre crops of the images."""
+    centre-crop features, a finetune run on the centre crops of the images.
+
+    ``mc_samples``: predict as Bayesian PoseNet, the mean of that many MC-dropout passes
+    (:class:`~geoloss.models.MCDropoutPredictor`; seed with ``torch.manual_seed``), and add the
+    per-frame uncertainties ``position_uncertainty_m2`` and ``rotation_uncertainty``."""
     from geoloss import evaluate
+    from geoloss.models.regressor import MCDropoutPredictor
 
     if config.regime == "heads":
         data: Any = extract_features(model, table, split, config.short_side, config.crop,
@@ -222,8 +227,13 @@ def predict_split(model: PoseRegressor, config: RunConfig, table: pd.DataFrame, 
                             split=split, cache_dir=cache, progress=progress)
     mask = (table["split"] == split).to_numpy() if split != "all" else slice(None)
     images = [str(i) for i in table["image"].to_numpy()[mask]]
+    predictor = MCDropoutPredictor(model, mc_samples) if mc_samples else model
     with torch.no_grad():
-        return evaluate.predict(model, data, batch_size=batch_size, images=images)
+        frames = evaluate.predict(predictor, data, batch_size=batch_size, images=images)
+    if mc_samples:
+        frames["position_uncertainty_m2"] = torch.cat(predictor.p_uncertainty).numpy()
+        frames["rotation_uncertainty"] = torch.cat(predictor.q_uncertainty).numpy()
+    return frames
 
 
 def evaluate_run(checkpoint: str | Path, dataset: str | Path | None = None, split: str = "test",

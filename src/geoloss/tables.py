@@ -33,7 +33,10 @@ def thesis_scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
     # "<dataset>-<scene>" names first (University Office vs 7Scenes Office); "uni_" abbreviates
     for name in (sc, "university" + sc.removeprefix("uni") if sc.startswith("uni") else sc):
         for d, s in rows:
-            if name.startswith(_norm(d) + _norm(s)):
+            full, group = _norm(d) + _norm(s), _norm(d)
+            # "uni_coffee" abbreviates the thesis' "coffee room" too
+            if name.startswith(full) or (len(name) > len(group) + 2 and name.startswith(group)
+                                         and full.startswith(name)):
                 return d, s
     for d, s in rows:
         if sc == _norm(s) or sc.startswith(_norm(s)):
@@ -89,3 +92,41 @@ def dataset_sizes(root: str | Path | None = None,
 def styled(table: pd.DataFrame, precision: int = 2):
     """A table as the book shows it: no index, missing values as '—', fixed precision."""
     return table.style.hide(axis="index").format(na_rep="—", precision=precision)
+
+
+#: the benchmark's methods as the book's table heads them
+METHOD_LABELS = {"active_search": "Active Search", "geometric": "Geometric", "lstm": "LSTM",
+                 "bayesian": "Bayesian", "posenet": "PoseNet", "proposed": "Proposed",
+                 "retrieval": "retrieval", "mean_pose": "mean pose"}
+
+
+def styled_benchmark(table: pd.DataFrame, exclude: tuple[str, ...] = ("retrieval", "mean_pose")):
+    """A :func:`geoloss.experiments.benchmark.benchmark_table` as the book shows it: metres to
+    2 decimals, degrees to 1 (3 and 2 under 1), missing cells '—', and in each row the smallest
+    position and the smallest rotation error in bold (as the thesis marks its best), the
+    ``exclude`` columns (baselines) never; methods headed by :data:`METHOD_LABELS`."""
+    import numpy as np
+
+    def bold(row: pd.Series) -> list[str]:
+        out = [""] * len(row)
+        for unit in ("m", "°"):
+            cols = [i for i, (method, u) in enumerate(row.index) if u == unit and method not in exclude]
+            values = np.array([row.iloc[i] for i in cols], dtype=float)
+            if np.isfinite(values).any():
+                best = np.nanmin(values)
+                for i, v in zip(cols, values, strict=True):
+                    if np.isfinite(v) and np.isclose(v, best):
+                        out[i] = "font-weight: bold"
+        return out
+
+    def number(unit: str):
+        def fmt(v: float) -> str:
+            if not np.isfinite(v):
+                return "—" if np.isnan(v) else "∞"
+            digits = (2 if unit == "m" else 1) + (1 if abs(v) < 1 else 0)
+            return f"{v:.{digits}f}"
+        return fmt
+
+    formats = {col: number(col[1]) for col in table.columns}
+    return (table.style.apply(bold, axis=1).format(formats)
+            .format_index(lambda m: METHOD_LABELS.get(m, m), axis=1, level=0))

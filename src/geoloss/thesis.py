@@ -190,3 +190,21 @@ def benchmark_results() -> pd.DataFrame:
     position_m, rotation_deg, line (the thesis line of the scene's row)."""
     return pd.DataFrame(_BENCHMARK, columns=["dataset", "scene", "method", "position_m",
                                              "rotation_deg", "line"])
+
+
+#: the abstract's claim on the benchmark (line 62): the proposed loss against the default
+#: PoseNet, indoors — the University averages of ``tab:benchresults2`` (1.66 → 1.50 m,
+#: 13.4 → 13.0°), as relative changes of the median errors (%)
+THESIS_BENCHMARK_CLAIM: dict[str, Any] = {
+    "line": 62, "dataset": "university", "position_pct": -9.64, "rotation_pct": -2.99,
+    "text": "decreases of up to 9.64 % and 2.99 % in the median positional and rotational error",
+}
+
+#: the resource figures of Experiment 2.3 (lines 1075-1079): training time over the University
+#: dataset (s; 10:21:31 and 10:23:33), one inference (ms, TensorFlow on the thesis' GPU), GPU
+#: memory to train and to test (MiB, nvidia-smi, full-resolution images), the weights (MB)
+THESIS_BENCHMARK_COST: dict[str, Any] = {
+    "lines": (1075, 1077, 1079),
+    "training_s": {"posenet": 10 * 3600 + 21 * 60 + 31, "proposed": 10 * 3600 + 23 * 60 + 33},
+    "inference_ms": 16.8, "train_MiB": 8015, "test_MiB": 10947, "model_MB": 200,
+}

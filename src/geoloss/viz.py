@@ -25,6 +25,9 @@ __all__ = [
     "plot_camera_paths",
     "plot_cumulative_errors",
     "plot_cumulative_errors_pair",
+    "plot_cumulative_grid",
+    "plot_learning_curves",
+    "plot_uncertainty",
     "plot_frames",
     "plot_grid_cells",
     "plot_loss_geometry",
@@ -91,6 +94,72 @@ def plot_cumulative_errors_pair(errors_by_method, title: str | None = None):
     plot_cumulative_errors(errors_by_method, "rotation", ax=right)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_cumulative_grid(errors_by_scene: Mapping[str, Mapping[str, pd.DataFrame]],
+                         titles: Mapping[str, str] | None = None):
+    """``tab:cumhists``: for each scene a row of two cumulative histograms (position, rotation;
+    :func:`plot_cumulative_errors`, medians dotted), one curve per method; ``titles``: a
+    scene's label (e.g. the thesis scene it stands for)."""
+    import matplotlib.pyplot as plt
+
+    scenes = list(errors_by_scene)
+    fig, axes = plt.subplots(len(scenes), 2, figsize=(10, 2.9 * max(len(scenes), 1)), squeeze=False)
+    for k, scene in enumerate(scenes):
+        for j, kind in enumerate(("position", "rotation")):
+            ax = plot_cumulative_errors(errors_by_scene[scene], kind, ax=axes[k, j])
+            ax.set_title(f"{(titles or {}).get(scene, scene)}: {kind}", fontsize=10)
+            if k or j:
+                legend = ax.get_legend()
+                if legend is not None:
+                    legend.remove()
+    fig.tight_layout()
+    return fig
+
+
+def plot_learning_curves(logs: Mapping[str, pd.DataFrame], ax: Axes | None = None,
+                         window: int = 25) -> Axes:
+    """Training loss against step (a moving mean over ``window`` steps), one curve per run;
+    ``logs``: a label per run → its ``log.jsonl`` (:func:`geoloss.train.read_log`). A log
+    scale, since PoseNet's β-weighted rotation term starts orders of magnitude above the end."""
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 3.5))
+    palette = sns.color_palette(n_colors=max(len(logs), 1))
+    for colour, (label, log) in zip(palette, logs.items(), strict=False):
+        smooth = log["loss"].rolling(window, min_periods=1).mean()
+        ax.plot(log["step"], smooth, color=colour, label=label, linewidth=1.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("training step")
+    ax.set_ylabel(f"training loss (mean of {window} steps)")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def plot_uncertainty(frames: pd.DataFrame, title: str | None = None):
+    """Bayesian PoseNet's MC-dropout uncertainty against its error, one point per test frame:
+    position (trace of the samples' covariance, m², against the error in m) and rotation
+    (unitless trace against °), log–log, Spearman's ρ in each title."""
+    import matplotlib.pyplot as plt
+    from scipy import stats
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax_, (kind, err, unc, unit) in zip(axes, (
+            ("position", "position_error_m", "position_uncertainty_m2", "m²"),
+            ("rotation", "rotation_error_deg", "rotation_uncertainty", "")), strict=True):
+        x, y = frames[unc].to_numpy(float), frames[err].to_numpy(float)
+        ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+        ax_.scatter(x[ok], y[ok], s=6, alpha=0.4)
+        ax_.set_xscale("log")
+        ax_.set_yscale("log")
+        ax_.set_xlabel(f"{kind} uncertainty" + (f" ({unit})" if unit else ""))
+        ax_.set_ylabel(evaluate._AXIS_LABELS[kind])
+        rho = stats.spearmanr(x[ok], y[ok]).statistic if ok.sum() > 2 else math.nan
+        ax_.set_title(f"{title + ': ' if title else ''}{kind}, Spearman ρ = {rho:.2f}", fontsize=10)
     fig.tight_layout()
     return fig
 

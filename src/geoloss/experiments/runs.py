@@ -42,11 +42,13 @@ from geoloss.cache import cached_dir, stat_fingerprint
 from geoloss.config import RunConfig
 
 __all__ = ["DaskExecutor", "Executor", "LocalProcesses", "executor", "prepare_features", "run",
-           "read_table", "run_grid", "run_key", "task_key"]
+           "mc_samples", "read_table", "run_grid", "run_key", "task_key"]
 
 _RUNS_VERSION = 4
 #: retries of a Dask task whose run raised (a dead worker's task is rescheduled regardless)
 DASK_RETRIES = 1
+#: MC-dropout passes of a Bayesian PoseNet run's evaluation (Kendall & Cipolla 2016 use 40)
+MC_SAMPLES = 40
 _TABLES: dict[tuple, pd.DataFrame] = {}
 
 
@@ -72,8 +74,16 @@ def _images_fingerprint(table: pd.DataFrame) -> list:
             zip(stat_fingerprint(table["image"]), table["split"], strict=True)]
 
 
+def mc_samples(config: RunConfig) -> int | None:
+    """MC-dropout passes a run is evaluated with: :data:`MC_SAMPLES` for Bayesian PoseNet
+    (``head="bayesian"``, whose estimate is the samples' mean), None (one pass) otherwise."""
+    return MC_SAMPLES if config.head == "bayesian" else None
+
+
 def run_key(config: RunConfig, table: pd.DataFrame) -> tuple[dict, str]:
     key = {"images": _images_fingerprint(table), "run": config.key(), "version": _RUNS_VERSION}
+    if mc_samples(config):  # only the Bayesian runs' key: the others' caches stay valid
+        key["mc_samples"] = mc_samples(config)
     name = f"{Path(str(config.dataset)).name}-loss{config.loss_id.replace('*', 'star')}-seed{config.seed}"
     return key, name
 
@@ -82,13 +92,17 @@ def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = F
     """Train and evaluate one run (cached); returns its folder.
 
     ``table``: ``config.dataset`` already read (else it is read here). The folder holds
-    ``errors.csv`` (per test frame: position_error_m, rotation_error_deg, failed),
+    ``errors.csv`` (per test frame: position_error_m, rotation_error_deg, failed; a Bayesian
+    PoseNet run's pose is the mean of :data:`MC_SAMPLES` MC-dropout passes, and its file adds
+    the uncertainties position_uncertainty_m2 and rotation_uncertainty),
     ``summary.json`` (:func:`geoloss.evaluate.summary`, ``train_seconds``, the loss ID, seed and
     options) and the trainer's ``log.jsonl``; a dataset with a ``novel`` split (the suite's second
     test split, paths no training sequence went) also gets ``errors_novel.csv`` and ``novel_*``
     statistics.
     """
-    from geoloss import regimes  # torch
+    import torch
+
+    from geoloss import regimes
 
     table = read_table(config.dataset) if table is None else table
     key, name = run_key(config, table)
@@ -103,11 +117,15 @@ def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = F
                                        folder, table, progress=progress)
         model, _ = regimes.load_run(checkpoint)
         summary: dict[str, Any] = {"train_seconds": time.perf_counter() - started}
+        columns = ["position_error_m", "rotation_error_deg", "failed"]
+        if mc_samples(config):
+            columns += ["position_uncertainty_m2", "rotation_uncertainty"]
         for split in splits:
-            predictions = regimes.predict_split(model, config, table, split, progress=progress)
+            torch.manual_seed(config.seed)  # the MC-dropout masks
+            predictions = regimes.predict_split(model, config, table, split, progress=progress,
+                                                mc_samples=mc_samples(config))
             suffix = "" if split == "test" else f"_{split}"
-            predictions[["position_error_m", "rotation_error_deg", "failed"]].to_csv(
-                folder / f"errors{suffix}.csv", index=False)
+            predictions[columns].to_csv(folder / f"errors{suffix}.csv", index=False)
             prefix = "" if split == "test" else f"{split}_"
             summary.update({f"{prefix}{k}": v for k, v in evaluate.summary(predictions).to_dict().items()})
         summary.update({"loss_id": config.loss_id, "seed": config.seed, **config.loss_options})

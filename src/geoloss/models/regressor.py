@@ -41,7 +41,7 @@ from geoloss.models.heads import (
     pool_tap,
 )
 
-__all__ = ["BACKBONES", "HEADS", "PoseRegressor"]
+__all__ = ["BACKBONES", "HEADS", "MCDropoutPredictor", "PoseRegressor"]
 
 BACKBONES = tuple(config.BACKBONES)  # the registry is geoloss.config's (no torch there)
 HEADS = config.HEADS
@@ -133,3 +133,26 @@ class PoseRegressor(nn.Module):
         for every head with a dropout. The module's own mode applies to everything else.
         """
         return mc_sample(self.heads.final, self.features(x_N3HW).features_NC, n_samples)
+
+
+class MCDropoutPredictor(nn.Module):
+    """A :class:`PoseRegressor` whose ``predict`` is Bayesian PoseNet's: the mean of
+    ``n_samples`` MC-dropout passes of the final head (:func:`~geoloss.models.heads.mc_sample`),
+    on images or on cached :class:`~geoloss.models.heads.Taps`. Each call's uncertainties (the
+    covariance traces of :class:`~geoloss.models.heads.MCPrediction`: m² and unitless) are
+    appended to ``p_uncertainty`` / ``q_uncertainty``, in the order of the calls."""
+
+    def __init__(self, model: PoseRegressor, n_samples: int = 40) -> None:
+        super().__init__()
+        self.model, self.n_samples = model, int(n_samples)
+        self.p_uncertainty: list[Tensor] = []
+        self.q_uncertainty: list[Tensor] = []
+
+    @torch.no_grad()
+    def predict(self, x: Tensor | tuple[Tensor, ...]) -> tuple[Tensor, Tensor]:
+        features_NC = (Taps(*x).features_NC if isinstance(x, tuple | list)
+                       else self.model.features(x).features_NC)
+        mc = mc_sample(self.model.heads.final, features_NC, self.n_samples)
+        self.p_uncertainty.append(mc.p_uncertainty_N)
+        self.q_uncertainty.append(mc.q_uncertainty_N)
+        return mc.p_N3, mc.q_N4

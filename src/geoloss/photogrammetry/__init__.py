@@ -12,6 +12,8 @@ their outputs (the hloc habit), one module per stage:
 * :mod:`~geoloss.photogrammetry.align` — gravity, metric scale, the Sim(3) to ground truth,
   label accuracy;
 * :mod:`~geoloss.photogrammetry.export` — a 7Scenes-layout training set, point clouds;
+* :mod:`~geoloss.photogrammetry.known_poses` — :func:`structure_map` (cached): an SfM model of a
+  pose-labelled image set, triangulated with the labelled poses held fixed;
 * :mod:`~geoloss.photogrammetry.localize` — :class:`StructureLocalizer` (SIFT + PnP);
 * :mod:`~geoloss.photogrammetry.cli` — ``geoloss sfm``.
 
@@ -48,6 +50,12 @@ from geoloss.photogrammetry.frames import (
     sequence_of,
     sharpness,
 )
+from geoloss.photogrammetry.known_poses import (
+    MapOptions,
+    dataset_camera,
+    structure_map,
+    triangulate_known_poses,
+)
 from geoloss.photogrammetry.localize import StructureLocalizer
 from geoloss.photogrammetry.sfm import (
     CONFS,
@@ -66,12 +74,12 @@ from geoloss.photogrammetry.sfm import (
 from geoloss.photogrammetry.stats import SfmStats, database_statistics, model_statistics
 
 __all__ = [
-    "CONFS", "IMAGE_SUFFIXES", "MAPPERS", "MATCHERS", "VIDEO_SUFFIXES", "SfmError", "SfmOptions",
+    "CONFS", "IMAGE_SUFFIXES", "MAPPERS", "MATCHERS", "MapOptions", "VIDEO_SUFFIXES", "SfmError", "SfmOptions",
     "SfmStats", "StructureLocalizer", "accuracy_summary", "align_to_ground_truth", "camera_poses",
-    "database_statistics", "dense_reconstruction", "export_7scenes", "export_point_cloud",
+    "database_statistics", "dataset_camera", "dense_reconstruction", "export_7scenes", "export_point_cloud",
     "export_training_set", "extract_frames", "fit_plane_ransac", "global_descriptors",
     "gravity_alignment", "gravity_from_points", "image_files", "image_names", "label_accuracy",
     "load_model", "model_points", "model_statistics", "prepare_images", "preset", "reconstruct",
-    "retrieval_pairs", "run_sfm", "scale_from_camera_height", "scale_from_distance",
+    "retrieval_pairs", "run_sfm", "structure_map", "triangulate_known_poses", "scale_from_camera_height", "scale_from_distance",
     "sequence_of", "sequential_pairs", "sharpness", "sift_keypoints",
 ]
