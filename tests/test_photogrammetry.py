@@ -418,6 +418,40 @@ def test_localizer_on_a_model_image_and_a_failure(sfm):
     assert res["failed"][2] and math.isinf(res["position_error_m"][2]) and math.isinf(res["rotation_error_deg"][2])
 
 
+def test_a_map_at_known_poses_keeps_them_and_localises_the_held_out_frames(rendered, tmp_path):
+    # every other frame of the orbit builds the map at its true pose; the others are queries.
+    # The tolerances (5 cm, 1°) are ten times the worst label error of a full SfM of this
+    # capture (module docstring): PnP against points triangulated from exact poses does better,
+    # and a wrong map (another frame's pose, a mirrored point set) misses by decimetres.
+    import pandas as pd
+
+    gt = rendered["gt"].reset_index()  # image: the frame's name under the capture root
+    gt["image"] = [str(rendered["root"] / nm) for nm in gt["image"]]
+    train, test = gt.iloc[::2], gt.iloc[1::2]
+    camera = rendered["camera"].colmap_params()
+    stats = pg.triangulate_known_poses(train, rendered["root"], tmp_path / "map", camera,
+                                       pg.MapOptions(num_threads=1))
+    assert stats["n_images"] == len(train) and stats["n_points3D"] > 500
+    assert stats["mean_reprojection_error"] < 1.0  # px: the true poses fit the matches
+    model = pg.load_model(tmp_path / "map")
+    for image in model.images.values():
+        p, q = geometry.from_rigid3d(image.cam_from_world())
+        row = train[train["image"].str.endswith(image.name)].iloc[0]
+        assert np.allclose(p, row[["px", "py", "pz"]].to_numpy(float), atol=1e-6)
+        assert geometry.rotation_error_deg(q, row[["qw", "qx", "qy", "qz"]].to_numpy(float)) < 1e-4
+    located = pg.StructureLocalizer(tmp_path / "map").evaluate(pd.DataFrame(test))
+    assert not located["failed"].any()
+    assert located["position_error_m"].max() < 0.05 and located["rotation_error_deg"].max() < 1.0
+    with pytest.raises(DataError, match="not under the dataset folder"):
+        pg.triangulate_known_poses(train, tmp_path, tmp_path / "other", camera)
+
+
+def test_a_dataset_without_intrinsics_is_named(tmp_path):
+    with pytest.raises(DataError, match="no camera intrinsics") as err:
+        pg.dataset_camera(tmp_path)
+    assert str(tmp_path) in str(err.value)
+
+
 # --- command line ----------------------------------------------------------------------------------------
 
 

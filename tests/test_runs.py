@@ -94,10 +94,11 @@ def test_a_grid_on_a_dask_cluster_survives_a_killed_worker(tmp_path, monkeypatch
 
 def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, monkeypatch, capsys):
     from geoloss import cli
-    from geoloss.benchmark_cli import _METHODS
+    from geoloss.benchmark_cli import _METHODS, _STRUCTURE
     from geoloss.experiments import benchmark
 
     assert set(_METHODS) == set(benchmark.METHODS)  # the CLI's choices, without importing torch
+    assert _STRUCTURE == benchmark.STRUCTURE
     base = tiny(tmp_path, monkeypatch)
     grid = benchmark.benchmark_grid({"tiny": base.dataset}, ["posenet", "geometric", "lstm"], [0, 1], base)
     assert [(m, c.loss_id, c.head, c.seed) for _, m, c in grid[:3]] == [

@@ -21,6 +21,7 @@ from geoloss.errors import GeolossError
 __all__ = ["add_subcommand"]
 
 _METHODS = ("posenet", "proposed", "geometric", "lstm", "bayesian")  # benchmark.METHODS
+_STRUCTURE = "active_search"  # benchmark.STRUCTURE: the SIFT + PnP localiser, no training
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
@@ -36,9 +37,17 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         raise GeolossError(str(err)) from None
     folders = {scene: data.resolve_dataset(scene, args.profile, frame_scale=args.frame_scale)
                for scene in args.scenes}
-    runs, failures = benchmark.run_benchmark(folders, args.methods, args.seeds, base,
+    import pandas as pd
+
+    regressors = [m for m in args.methods if m != _STRUCTURE]
+    runs, failures = benchmark.run_benchmark(folders, regressors, args.seeds, base,
                                              workers=args.workers, scheduler=args.scheduler,
-                                             progress=not args.quiet)
+                                             progress=not args.quiet) if regressors else \
+        (pd.DataFrame(), pd.DataFrame())
+    if _STRUCTURE in args.methods:
+        located, not_located = benchmark.structure_benchmark(folders, progress=not args.quiet)
+        runs = pd.concat([runs, located], ignore_index=True)
+        failures = pd.concat([failures, not_located], ignore_index=True)
     table = benchmark.median_table(runs) if len(runs) else None
     if table is not None:
         print(table.to_string(float_format=lambda v: f"{v:.3f}"))
@@ -56,9 +65,11 @@ def add_subcommand(subparsers: Any) -> None:
                               description=__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="+", metavar="SCENE",
                    help="suite scenes (geoloss scenes list) or dataset folders")
-    p.add_argument("--methods", nargs="+", choices=list(_METHODS), default=["posenet", "proposed"],
+    p.add_argument("--methods", nargs="+", choices=[*_METHODS, _STRUCTURE],
+                   default=["posenet", "proposed"],
                    help="posenet (ID 0), proposed (ID 6), geometric (learned weighting), lstm, "
-                        "bayesian (default: posenet proposed)")
+                        "bayesian, active_search (SIFT + PnP against a map triangulated from the "
+                        "training frames; one run, no seeds) (default: posenet proposed)")
     p.add_argument("--seeds", type=nonnegative_int, nargs="+", default=[0, 1, 2])
     p.add_argument("--profile", default="book", help="the suite scenes' render profile")
     p.add_argument("--frame-scale", type=positive_float, default=None,
