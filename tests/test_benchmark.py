@@ -7,7 +7,7 @@ import pytest
 
 from geoloss import tables, thesis
 from geoloss.config import RunConfig
-from geoloss.experiments import benchmark
+from geoloss.experiments import benchmark, benchresults
 from geoloss.experiments import runs as grid
 
 from conftest import write_tiny_scene
@@ -33,7 +33,7 @@ def test_suite_scenes_stand_for_the_thesis_scenes_of_its_tables():
 def test_the_table_has_our_mean_over_seeds_above_the_thesis_cell():
     rows = results(["chess", "fire", *CAMBRIDGE_FOUR], ["posenet", "proposed"],
                    value=lambda s, m, k: {"chess": 1.0, "fire": 2.0}.get(s, 3.0) + k)
-    table = benchmark.benchmark_table(rows)
+    table = benchresults.benchmark_table(rows)
     assert table.loc[("7Scenes", "chess", "ours"), ("posenet", "m")] == pytest.approx(2.0)  # 1+0,1,2
     assert table.loc[("7Scenes", "chess", "ours"), ("proposed", "°")] == pytest.approx(20.0)
     assert table.loc[("7Scenes", "chess", "thesis"), ("posenet", "m")] == 0.32
@@ -46,9 +46,9 @@ def test_the_table_has_our_mean_over_seeds_above_the_thesis_cell():
         assert table.loc[("Cambridge Landmarks", "Average¹", "thesis"), (method, "m")] == \
             pytest.approx(printed[method][0], abs=0.011)
     assert list(table.columns.get_level_values(0).unique()) == ["posenet", "proposed"]
-    only_cambridge = benchmark.benchmark_table(rows, ["cambridge"])
+    only_cambridge = benchresults.benchmark_table(rows, ["cambridge"])
     assert set(only_cambridge.index.get_level_values(0)) == {"Cambridge Landmarks"}
-    three = benchmark.benchmark_table(rows[rows.scene != "shopfacade"], ["cambridge"])
+    three = benchresults.benchmark_table(rows[rows.scene != "shopfacade"], ["cambridge"])
     assert "Average¹" not in three.index.get_level_values(1)
 
 
@@ -56,8 +56,8 @@ def test_the_best_cell_of_a_row_is_bold_and_a_baseline_never():
     rows = pd.concat([results(["chess"], ["posenet"], value=lambda *a: 0.5),
                       results(["chess"], ["proposed"], value=lambda *a: 0.4),
                       results(["chess"], ["retrieval"], seeds=[0], value=lambda *a: 0.1)])
-    html = tables.styled_benchmark(benchmark.benchmark_table(rows)).to_html()
-    styles = tables.styled_benchmark(benchmark.benchmark_table(rows))._compute().ctx
+    html = tables.styled_benchmark(benchresults.benchmark_table(rows)).to_html()
+    styles = tables.styled_benchmark(benchresults.benchmark_table(rows))._compute().ctx
     bold_cells = {(r, c) for (r, c), props in styles.items() if ("font-weight", "bold") in props}
     # row 0 (ours): proposed m and ° (columns 2, 3) — not retrieval (4, 5), which is lower
     assert {c for r, c in bold_cells if r == 0} == {2, 3}
@@ -75,26 +75,26 @@ def test_the_claim_is_confirmed_refuted_or_inconclusive_from_the_pairs():
         return results(scenes, ["posenet", "proposed"], value=lambda s, m, k: (1 + noise[s, k]) *
                        (factor if m == "proposed" else 1.0) * (1 + scenes.index(s)))
 
-    better = benchmark.claim_test(made(0.9), "university")
+    better = benchresults.claim_test(made(0.9), "university")
     assert list(better["pairs"]) == [9, 9] and list(better["scenes"]) == [3, 3]
     assert better["mean_change_pct"].to_numpy() == pytest.approx([-10, -10], abs=0.5)
     assert better["average_change_pct"].to_numpy() == pytest.approx([-10, -10], abs=0.5)
     assert better["thesis_average_change_pct"].to_numpy() == pytest.approx([-9.64, -2.99], abs=0.01)
-    assert benchmark.claim_verdict(better).count("**confirmed") == 2
-    assert benchmark.claim_verdict(benchmark.claim_test(made(1.1), "university")).count("**refuted") == 2
+    assert benchresults.claim_verdict(better).count("**confirmed") == 2
+    assert benchresults.claim_verdict(benchresults.claim_test(made(1.1), "university")).count("**refuted") == 2
     same = results(scenes, ["posenet", "proposed"], value=lambda s, m, k: 1 + rng.normal(0, 0.05))
-    assert benchmark.claim_verdict(benchmark.claim_test(same, "university")).count("**inconclusive") == 2
-    assert benchmark.claim_test(made(0.9), "7scenes")["pairs"].tolist() == [0, 0]
+    assert benchresults.claim_verdict(benchresults.claim_test(same, "university")).count("**inconclusive") == 2
+    assert benchresults.claim_test(made(0.9), "7scenes")["pairs"].tolist() == [0, 0]
 
 
 def test_cumulative_claims_measure_which_curve_lies_left():
     rng = np.random.default_rng(1)
     base = pd.DataFrame({"position_error_m": rng.uniform(0.1, 1, 200), "rotation_error_deg": rng.uniform(1, 10, 200)})
     left = base * 0.5
-    claims = benchmark.cumulative_claims({"chess": {"Proposed (ID 6)": left, "PoseNet (default)": base}})
+    claims = benchresults.cumulative_claims({"chess": {"Proposed (ID 6)": left, "PoseNet (default)": base}})
     assert claims.loc["chess", "position: share of percentiles lower"] == 1.0
     assert claims.loc["chess", "rotation: max Proposed (ID 6)"] == pytest.approx(base.rotation_error_deg.max() / 2)
-    swapped = benchmark.cumulative_claims({"chess": {"Proposed (ID 6)": base, "PoseNet (default)": left}})
+    swapped = benchresults.cumulative_claims({"chess": {"Proposed (ID 6)": base, "PoseNet (default)": left}})
     assert swapped.loc["chess", "position: share of percentiles lower"] == 0.0
 
 
@@ -127,7 +127,7 @@ def test_a_bayesian_run_is_the_mean_of_mc_passes_with_its_uncertainty(tmp_path, 
     pd.testing.assert_frame_equal(a, b)
     one = regimes.predict_split(model, config, table, "test")
     assert not np.allclose(a["px_hat"], one["px_hat"])  # the mean of passes, not one pass
-    unc = benchmark.uncertainty_table(ran)
+    unc = benchresults.uncertainty_table(ran)
     assert unc.loc["tiny", "frames"] == len(frames) and -1 <= unc.loc["tiny", "position ρ"] <= 1
 
 

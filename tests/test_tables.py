@@ -27,6 +27,8 @@ def test_thesis_table_matches_the_thesis_averages():
     ("synthetic", "uwa_lab_plain", ("uwa", "uwa-lab")),
     ("synthetic", "kingscollege", ("cambridge", "KingsCollege")),
     ("synthetic", "office", ("7scenes", "office")),
+    ("synthetic", "uni_coffee", ("university", "coffeeroom")),  # the thesis: "Coffee Room"
+    ("synthetic", "uni", None),
     ("mine", "kitchen", None),
 ])
 def test_thesis_scene_for(dataset, scene, expected):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -10,38 +9,8 @@ import pandas as pd
 
 from geoloss import datasets, thesis
 
-
-def _norm(name: str) -> str:
-    return re.sub(r"[^a-z0-9]", "", name.lower())
-
-
-def thesis_scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
-    """The thesis' ``(dataset, scene)`` row that a dataset folder stands for, if any.
-
-    Real datasets match by name (``7scenes/chess``); a synthetic scene matches the thesis scene
-    it imitates: ``synthetic/chess`` → 7Scenes Chess, ``synthetic/university-office`` →
-    University Office, ``synthetic/uwa-lab-rich`` → UWA-lab.
-    """
-    rows = thesis.dataset_sizes()[["dataset", "scene"]].itertuples(index=False)
-    rows = [(d, s) for d, s in rows]
-    ds, sc = _norm(dataset), _norm(scene)
-    for d, s in rows:
-        if _norm(d) == ds and _norm(s) == sc:
-            return d, s
-    if ds != "synthetic":
-        return None
-    # "<dataset>-<scene>" names first (University Office vs 7Scenes Office); "uni_" abbreviates
-    for name in (sc, "university" + sc.removeprefix("uni") if sc.startswith("uni") else sc):
-        for d, s in rows:
-            full, group = _norm(d) + _norm(s), _norm(d)
-            # "uni_coffee" abbreviates the thesis' "coffee room" too
-            if name.startswith(full) or (len(name) > len(group) + 2 and name.startswith(group)
-                                         and full.startswith(name)):
-                return d, s
-    for d, s in rows:
-        if sc == _norm(s) or sc.startswith(_norm(s)):
-            return d, s
-    return None
+#: the thesis' (dataset, scene) a dataset folder stands for (:func:`geoloss.thesis.scene_for`)
+thesis_scene_for = thesis.scene_for
 
 
 def dataset_sizes(root: str | Path | None = None,

@@ -5,6 +5,7 @@ Each table names its label in the thesis (``../shared/thesis``) so a reader can 
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import pandas as pd
@@ -208,3 +209,36 @@ THESIS_BENCHMARK_COST: dict[str, Any] = {
     "training_s": {"posenet": 10 * 3600 + 21 * 60 + 31, "proposed": 10 * 3600 + 23 * 60 + 33},
     "inference_ms": 16.8, "train_MiB": 8015, "test_MiB": 10947, "model_MB": 200,
 }
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[^a-z0-9]", "", name.lower())
+
+
+def scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
+    """The thesis' ``(dataset, scene)`` row that a dataset folder stands for, if any.
+
+    Real datasets match by name (``7scenes/chess``); a synthetic scene matches the thesis scene
+    it imitates: ``synthetic/chess`` → 7Scenes Chess, ``synthetic/university-office`` →
+    University Office, ``synthetic/uwa-lab-rich`` → UWA-lab.
+    """
+    rows = dataset_sizes()[["dataset", "scene"]].itertuples(index=False)
+    rows = [(d, s) for d, s in rows]
+    ds, sc = _norm(dataset), _norm(scene)
+    for d, s in rows:
+        if _norm(d) == ds and _norm(s) == sc:
+            return d, s
+    if ds != "synthetic":
+        return None
+    # "<dataset>-<scene>" names first (University Office vs 7Scenes Office); "uni_" abbreviates
+    for name in (sc, "university" + sc.removeprefix("uni") if sc.startswith("uni") else sc):
+        for d, s in rows:
+            full, group = _norm(d) + _norm(s), _norm(d)
+            # "uni_coffee" abbreviates the thesis' "coffee room" too
+            if name.startswith(full) or (len(name) > len(group) + 2 and name.startswith(group)
+                                         and full.startswith(name)):
+                return d, s
+    for d, s in rows:
+        if sc == _norm(s) or sc.startswith(_norm(s)):
+            return d, s
+    return None
