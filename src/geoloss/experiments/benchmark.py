@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from geoloss import evaluate, thesis
@@ -170,7 +171,8 @@ BASELINES = {"retrieval": "retrieval (nearest image)", "mean_pose": "mean traini
 STRUCTURE = "active_search"
 _STRUCTURE_VERSION = 1
 #: the structure-based localiser's settings (:class:`~geoloss.photogrammetry.StructureLocalizer`)
-LOCALIZER = {"ratio": 0.85, "min_inliers": 12, "max_error_px": 8.0}
+LOCALIZER = {"ratio": 0.85, "min_inliers": 12, "max_error_px": 8.0, "max_features": 2048,
+             "min_track_length": 3, "first_octave": 0}
 
 
 def thesis_scene(scene: str) -> tuple[str, str] | None:
@@ -203,11 +205,13 @@ def benchmark_datasets(scenes: Iterable[str], profile: str,
     return out
 
 
-def _structure_run(folder: Path, options: Any) -> Path:
+def _structure_run(folder: Path, options: Any, max_queries: int | None) -> Path:
     from geoloss.photogrammetry import StructureLocalizer, structure_map
 
     table = read_table(folder)
     test = table[table["split"] == "test"]
+    if max_queries is not None and len(test) > max_queries:  # evenly spaced over the split
+        test = test.iloc[np.unique(np.linspace(0, len(test) - 1, max_queries).round().astype(int))]
     map_dir = structure_map(folder, options=options, table=table)
     key = {"map": map_dir.name, "test": stat_fingerprint(test["image"]), "localizer": LOCALIZER,
            "version": _STRUCTURE_VERSION}
@@ -229,11 +233,13 @@ def _structure_run(folder: Path, options: Any) -> Path:
 
 
 def structure_benchmark(datasets: Mapping[str, str | Path], options: Any = None,
+                        max_queries: int | None = None,
                         progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The "Active Search" column: per scene a map triangulated from the training frames at
     their labelled poses (:func:`geoloss.photogrammetry.structure_map`), then every test frame
     localised against it (:class:`~geoloss.photogrammetry.StructureLocalizer`: SIFT → 2D–3D →
-    PnP + RANSAC; a failed query counts as an infinite error). Both steps are cached. Returns
+    PnP + RANSAC; a failed query counts as an infinite error) — with ``max_queries``, that many
+    test frames evenly spaced over the split. Both steps are cached. Returns
     ``(rows, failures)`` like :func:`run_benchmark`: a row per scene (``method`` =
     ``active_search``, the :func:`geoloss.evaluate.summary` statistics, ``query_ms`` per test
     frame, ``map_seconds`` to build the map, ``n_points3D``, ``map_MB``, ``folder``)."""
@@ -247,7 +253,7 @@ def structure_benchmark(datasets: Mapping[str, str | Path], options: Any = None,
     for scene, folder in tqdm(list(datasets.items()), desc="active search", unit="scene",
                               disable=not progress):
         try:
-            out = _structure_run(Path(folder), options)
+            out = _structure_run(Path(folder), options, max_queries)
         except GeolossError as err:  # no map (too few matches): the scene's cell stays empty
             failed.append({"scene": scene, "method": STRUCTURE, "seed": 0,
                            "error": str(err).splitlines()[0]})

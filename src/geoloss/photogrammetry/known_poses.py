@@ -27,12 +27,12 @@ from geoloss.cache import cached_dir, stat_fingerprint
 from geoloss.errors import DataError, SfmError
 from geoloss.photogrammetry.frames import check_same_size
 from geoloss.photogrammetry.log import stderr_to
-from geoloss.photogrammetry.sfm import SfmOptions, _match, check_camera
+from geoloss.photogrammetry.sfm import SfmOptions, check_camera, match_pairs
 
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["MapOptions", "dataset_camera", "structure_map", "triangulate_known_poses"]
+__all__ = ["MapOptions", "dataset_camera", "pairs_from_poses", "structure_map", "triangulate_known_poses"]
 
 _MAP_VERSION = 1
 #: 7Scenes' Kinect colour camera (fx, fy, cx, cy at 640×480; Shotton et al. 2013)
@@ -41,15 +41,24 @@ SEVENSCENES_CAMERA = ("PINHOLE", (585.0, 585.0, 320.0, 240.0))
 
 @dataclass(frozen=True)
 class MapOptions:
-    """How a known-pose map is built: SIFT features per image, and retrieval matching — each
-    training frame with its ``retrieval_k`` nearest by global descriptor (the pairs an
-    exhaustive matcher would spend most of its time rejecting are never tried); ``min_inliers``
-    per verified pair."""
+    """How a known-pose map is built: SIFT features per image; matching of each frame with its
+    ``pairs_k`` nearest frames by camera position among those looking within
+    ``max_view_angle`` (°) of its direction (:func:`pairs_from_poses`: the poses are known, so
+    the pairs that see the same part of the scene are too, as hloc's ``pairs_from_poses``);
+    ``min_inliers`` per verified pair; ``max_images``."""
 
     max_features: int = 2048
-    retrieval_k: int = 10
+    #: SIFT's first octave: 0 works on the image as it is; COLMAP's default −1 first doubles
+    #: it, for ~3× the features at ~4× the time (a 640×480 query: 91 vs 434 ms on one core)
+    first_octave: int = 0
+    pairs_k: int = 10
+    max_view_angle: float = 60.0
     min_inliers: int = 15
     num_threads: int = -1
+    #: at most this many training frames, evenly spaced in the table's order (a 30 fps
+    #: sequence repeats itself: every 4th frame of 1000 sees what they all see, at a quarter
+    #: of SIFT's and matching's cost); None: every frame
+    max_images: int | None = 300
 
 
 def dataset_camera(folder: str | Path, table: pd.DataFrame | None = None) -> tuple[str, tuple[float, ...]]:
@@ -70,6 +79,24 @@ def dataset_camera(folder: str | Path, table: pd.DataFrame | None = None) -> tup
         return SEVENSCENES_CAMERA
     raise DataError("no camera intrinsics for this dataset (no scene.json, not 7Scenes); pass "
                     "camera=(model, params)", path=folder)
+
+
+def pairs_from_poses(p: np.ndarray, q: np.ndarray, k: int = 10,
+                     max_view_angle: float = 60.0) -> list[tuple[int, int]]:
+    """Image pairs ``(i, j)``, ``i < j``, of each camera with its ``k`` nearest cameras by
+    centre distance whose viewing directions differ by at most ``max_view_angle`` degrees
+    (``p``: N×3 centres, ``q``: N×4 orientations)."""
+    p = np.asarray(p, dtype=float)
+    view = geometry.view_direction(np.asarray(q, dtype=float))
+    distance = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    distance[view @ view.T < np.cos(np.radians(max_view_angle))] = np.inf
+    np.fill_diagonal(distance, np.inf)
+    pairs = set()
+    for i in range(len(p)):
+        for j in np.argsort(distance[i])[:k]:
+            if np.isfinite(distance[i, j]):
+                pairs.add((min(i, int(j)), max(i, int(j))))
+    return sorted(pairs)
 
 
 def triangulate_known_poses(table: pd.DataFrame, root: str | Path, work_dir: str | Path,
@@ -104,17 +131,22 @@ def triangulate_known_poses(table: pd.DataFrame, root: str | Path, work_dir: str
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = options.num_threads
     extraction.sift.max_num_features = options.max_features
+    extraction.sift.first_octave = options.first_octave
     t0 = time.perf_counter()
     with stderr_to(log):
         pycolmap.extract_features(db, root, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=extraction,
                                   device=pycolmap.Device.cpu)
     seconds["extract"] = time.perf_counter() - t0
-    matching = SfmOptions(matcher="retrieval", retrieval_k=options.retrieval_k, camera=camera,
-                          min_inliers=options.min_inliers, num_threads=options.num_threads)
+    p = table[["px", "py", "pz"]].to_numpy(float)
+    q = table[["qw", "qx", "qy", "qz"]].to_numpy(float)
+    pairs = [(names[i], names[j]) for i, j in pairs_from_poses(p, q, options.pairs_k,
+                                                                options.max_view_angle)]
+    matching = SfmOptions(camera=camera, min_inliers=options.min_inliers,
+                          num_threads=options.num_threads)
     t0 = time.perf_counter()
     with stderr_to(log):
-        _match(db, root, work_dir, matching, names)
+        match_pairs(db, work_dir, pairs, matching)
     seconds["match"] = time.perf_counter() - t0
 
     # the reconstruction COLMAP's point triangulator starts from: the database's camera and
@@ -169,6 +201,9 @@ def structure_map(dataset: str | Path, split: str = "train", options: MapOptions
     frames = table[table["split"] == split]
     if frames.empty:
         raise DataError(f"no {split!r} frames to build a map from", path=dataset)
+    if options.max_images is not None and len(frames) > options.max_images:
+        keep = np.unique(np.linspace(0, len(frames) - 1, options.max_images).round().astype(int))
+        frames = frames.iloc[keep]
     camera = camera or dataset_camera(dataset)
     key = {"images": stat_fingerprint(frames["image"]),
            "poses": np.round(frames[["px", "py", "pz", "qw", "qx", "qy", "qz"]].to_numpy(float), 9).tolist(),

@@ -28,11 +28,15 @@ class StructureLocalizer:
     ratio test), and ``pycolmap.estimate_and_refine_absolute_pose`` (P3P in LO-RANSAC, then
     refinement) gives the pose. Fewer than ``min_inliers`` inliers is a failure: the pose is NaN
     and :meth:`evaluate` counts its error as infinite. Poses are in the model's frame moved by
-    ``sim`` (e.g. the alignment to ground truth).
+    ``sim`` (e.g. the alignment to ground truth). ``min_track_length``: only points seen in at
+    least that many images are matched (fewer, steadier points: a faster query).
+    ``first_octave``: SIFT's (COLMAP's default −1; use the map's, see
+    :class:`~geoloss.photogrammetry.MapOptions`).
     """
 
     def __init__(self, sfm_dir: str | Path, sim: Sim3 | None = None, ratio: float = 0.85,
-                 min_inliers: int = 12, max_error_px: float = 8.0, max_features: int = 4096):
+                 min_inliers: int = 12, max_error_px: float = 8.0, max_features: int = 4096,
+                 min_track_length: int = 2, first_octave: int = -1):
         import pycolmap
 
         self.sfm_dir = Path(sfm_dir)
@@ -45,6 +49,8 @@ class StructureLocalizer:
             by_image: dict[int, np.ndarray] = {}
             ids, desc = [], []
             for pid, point in self.rec.points3D.items():
+                if point.track.length() < min_track_length:
+                    continue
                 acc = None
                 for el in point.track.elements:
                     if el.image_id not in by_image:
@@ -61,6 +67,7 @@ class StructureLocalizer:
         self.point_xyz = np.array([self.rec.points3D[i].xyz for i in ids], dtype=float).reshape(-1, 3)
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.sift.max_num_features = max_features
+        extraction.sift.first_octave = first_octave
         extraction.num_threads = 1
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)  # FeatureExtractor wants a Bitmap

@@ -209,12 +209,24 @@ def _match(db: Path, image_dir: Path, work_dir: Path, opts: SfmOptions, names: l
     else:
         desc = global_descriptors(image_dir, names)
         pairs = [(names[i], names[j]) for i, j in retrieval_pairs(desc, opts.retrieval_k)]
+    match_pairs(db, work_dir, pairs, opts)
+
+
+def match_pairs(db: Path, work_dir: Path, pairs: Sequence[tuple[str, str]], opts: SfmOptions) -> None:
+    """Match and verify the image ``pairs`` (names) of a database, through ``work_dir/pairs.txt``
+    (SIFT matching on the CPU; ``opts``: threads and the inliers a verified pair needs)."""
+    import pycolmap
+
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = opts.num_threads
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.min_num_inliers = opts.min_inliers
     pairs_file = work_dir / "pairs.txt"
     pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
     pairing = pycolmap.ImportedPairingOptions()
     pairing.match_list_path = pairs_file
     pycolmap.match_image_pairs(db, matching_options=matching, pairing_options=pairing,
-                               verification_options=verification, device=cpu)
+                               verification_options=verification, device=pycolmap.Device.cpu)
 
 
 def _map(db: Path, image_dir: Path, out: Path, opts: SfmOptions, progress: bool) -> dict:
