@@ -20,9 +20,11 @@ notebooks:
   2.3-benchmark:
     # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1): University whole (the claim),
     # Cambridge's Average¹ four, 7Scenes' Chess at 2.1's scale (its ID 0 and ID 6 runs are 2.1's);
-    # 10 scenes × 2 losses × 3 seeds, the other three regressors on Chess (2-4× a PoseNet run each)
+    # 10 scenes × 2 losses × 3 seeds; Geometric and Bayesian PoseNet on Chess (LSTM PoseNet, 4×
+    # a PoseNet run: at paper only; its cost row is measured all the same)
     scenes: [chess, kingscollege, oldhospital, shopfacade, stmaryschurch, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
     frame_scales: {chess: 0.25}
+    other_methods: [geometric, bayesian]
     other_scenes: [chess]
     max_queries: 100
     seeds: [0, 1, 2]
@@ -30,7 +32,7 @@ notebooks:
     lr: 0.001
     cost_batch: 32
     cost_batches: [1, 32]
-    cost_runs: 10
+    cost_runs: 5
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}

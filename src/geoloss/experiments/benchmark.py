@@ -111,7 +111,8 @@ def _memory_mib(config: dict[str, Any], shape: tuple[int, int], train_batch: int
 
     model = regimes.build_model(replace(RunConfig.from_dict(config), regime="finetune"))
     inference = evaluate.peak_memory(model, (1, 3, *shape))
-    train = evaluate.peak_training_memory(model, (train_batch, 3, *shape))
+    # one step: the first is the peak (it also allocates Adam's moments)
+    train = evaluate.peak_training_memory(model, (train_batch, 3, *shape), n_steps=1)
     return {"inference": (inference["peak_bytes"] + inference["param_bytes"]) / 2**20,
             "train": (train["peak_bytes"] + train["param_bytes"]) / 2**20,
             "model_MB": inference["param_bytes"] / 1e6}

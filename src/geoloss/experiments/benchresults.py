@@ -106,7 +106,9 @@ def benchmark_table(results: pd.DataFrame, groups: Iterable[str] | None = None,
             four = thesis.THESIS_BENCHMARK_AVERAGES["cambridge"]["scenes"]
             chosen = [s for s in members if thesis_scene(s)[1] in four]
             if len({thesis_scene(s)[1] for s in chosen}) == len(four):
-                averages.append(("Average¹", chosen))
+                # the same scenes: one row, under the thesis' name for it
+                averages = [("Average¹", chosen)] if len(chosen) == len(members) else \
+                    [*averages, ("Average¹", chosen)]
         if len(members) < 2:
             continue
         for label, chosen in averages:
