@@ -27,7 +27,7 @@ from geoloss.cache import cached_dir, stat_fingerprint
 from geoloss.errors import DataError, SfmError
 from geoloss.photogrammetry.frames import check_same_size
 from geoloss.photogrammetry.log import stderr_to
-from geoloss.photogrammetry.sfm import SfmOptions, check_camera, match_pairs
+from geoloss.photogrammetry.sfm import SfmOptions, check_camera, extract_sift, match_pairs
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -125,19 +125,8 @@ def triangulate_known_poses(table: pd.DataFrame, root: str | Path, work_dir: str
     log.write_text(f"# known-pose map of {root} ({len(names)} images), pycolmap "
                    f"{pycolmap.__version__}, {asdict(options)}\n")
     seconds: dict[str, float] = {}
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = camera[0]
-    reader.camera_params = ",".join(f"{v:.9g}" for v in camera[1])
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = options.num_threads
-    extraction.sift.max_num_features = options.max_features
-    extraction.sift.first_octave = options.first_octave
-    t0 = time.perf_counter()
-    with stderr_to(log):
-        pycolmap.extract_features(db, root, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                                  reader_options=reader, extraction_options=extraction,
-                                  device=pycolmap.Device.cpu)
-    seconds["extract"] = time.perf_counter() - t0
+    seconds["extract"] = extract_sift(db, root, names, camera, options.max_features,
+                                      options.num_threads, options.first_octave, log)
     p = table[["px", "py", "pz"]].to_numpy(float)
     q = table[["qw", "qx", "qy", "qz"]].to_numpy(float)
     pairs = [(names[i], names[j]) for i, j in pairs_from_poses(p, q, options.pairs_k,

@@ -188,6 +188,32 @@ def sequential_pairs(names: Sequence[str], overlap: int, descriptors: np.ndarray
     return sorted(pairs)
 
 
+def extract_sift(db: Path, image_dir: Path, names: Sequence[str],
+                 camera: tuple[str, Sequence[float]] | None, max_features: int, num_threads: int,
+                 first_octave: int = -1, log: Path | None = None) -> float:
+    """COLMAP's SIFT on ``names`` under ``image_dir`` into the database ``db``, one camera for
+    all (``camera``: ``(model, params)`` kept as given; None: COLMAP's guess), COLMAP's log
+    appended to ``log``; returns the seconds it took."""
+    import contextlib
+
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions()
+    if camera is not None:
+        reader.camera_model = camera[0]
+        reader.camera_params = ",".join(f"{v:.9g}" for v in camera[1])
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = num_threads
+    extraction.sift.max_num_features = max_features
+    extraction.sift.first_octave = first_octave
+    t0 = time.perf_counter()
+    with stderr_to(log) if log is not None else contextlib.nullcontext():
+        pycolmap.extract_features(db, image_dir, image_names=list(names),
+                                  camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
+    return time.perf_counter() - t0
+
+
 def _match(db: Path, image_dir: Path, work_dir: Path, opts: SfmOptions, names: list[str]) -> None:
     import pycolmap
 
@@ -311,20 +337,9 @@ def run_sfm(image_dir: str | Path, work_dir: str | Path,
     pycolmap.set_random_seed(opts.seed)
     seconds: dict[str, float] = {}
 
-    reader = pycolmap.ImageReaderOptions()
-    if opts.camera is not None:
-        reader.camera_model = opts.camera[0]
-        reader.camera_params = ",".join(f"{v:.9g}" for v in opts.camera[1])
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = opts.num_threads
-    extraction.sift.max_num_features = opts.max_features
     say(progress, f"SIFT on {len(names)} images of {image_dir}")
-    t0 = time.perf_counter()
-    with stderr_to(log):
-        pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                                  reader_options=reader, extraction_options=extraction,
-                                  device=pycolmap.Device.cpu)
-    seconds["extract"] = time.perf_counter() - t0
+    seconds["extract"] = extract_sift(db, image_dir, names, opts.camera, opts.max_features,
+                                      opts.num_threads, log=log)
     say(progress, f"{opts.matcher} matching ({seconds['extract']:.1f} s for SIFT)")
     t0 = time.perf_counter()
     with stderr_to(log):
