@@ -72,6 +72,14 @@ def test_thesis_line_citations_hold_the_cited_numbers():
         assert any(c in line for c in cell), row
     for avg in thesis.THESIS_BENCHMARK_AVERAGES.values():
         assert lines[avg["line"] - 1].strip().startswith("Average"), avg
+    claim = thesis.THESIS_BENCHMARK_CLAIM
+    for value in (claim["position_pct"], claim["rotation_pct"]):
+        assert f"${-value:.2f}$\\%" in lines[claim["line"] - 1]
+    cost = thesis.THESIS_BENCHMARK_COST
+    text = " ".join(lines[n - 1] for n in cost["lines"])
+    for figure in ("10:21:31", "10:23:33", "16.8", "8015", "10947", "200"):
+        assert figure in text, figure
+    assert cost["training_s"]["posenet"] == 10 * 3600 + 21 * 60 + 31
 
 
 def test_thesis_benchmark_rows_give_the_averages_the_thesis_prints():
