@@ -5,6 +5,7 @@ Each table names its label in the thesis (``../shared/thesis``) so a reader can 
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any
 
@@ -215,6 +216,7 @@ def _norm(name: str) -> str:
     return re.sub(r"[^a-z0-9]", "", name.lower())
 
 
+@functools.cache  # the tables ask for every scene per method and row
 def scene_for(dataset: str, scene: str) -> tuple[str, str] | None:
     """The thesis' ``(dataset, scene)`` row that a dataset folder stands for, if any.
 
