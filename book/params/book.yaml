@@ -26,13 +26,13 @@ notebooks:
     frame_scales: {chess: 0.25}
     other_methods: [geometric, bayesian]
     other_scenes: [chess]
-    max_queries: 100
+    max_queries: 50
     seeds: [0, 1, 2]
     iterations: 600
     lr: 0.001
     cost_batch: 32
     cost_batches: [1, 32]
-    cost_runs: 5
+    cost_runs: 3
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
