@@ -16,3 +16,8 @@ parts:
       - file: chapters/2.1-loss-formulations
       - file: chapters/2.2-hyperparameters
       - file: chapters/2.3-benchmark
+  - caption: Navigation
+    chapters:
+      - file: chapters/0.4-amcl-baseline
+      - file: chapters/3.1-simple-paths
+      - file: chapters/3.2-compound-paths

@@ -37,3 +37,7 @@ notebooks:
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
+  # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
+  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600, lr: 0.001}
+  3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600, lr: 0.001}
+  3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600, lr: 0.001}

@@ -48,3 +48,7 @@ notebooks:
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, regime: finetune, backbone: googlenet, head: posenet, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
   scenes: {sfm_frames: 300, sfm_size: 480}   # exhaustive matching: 4x the book's pairs
+  # navigation: the thesis' 30 frames/s at the Kinect's 640×480, the network fine-tuned end to end
+  0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}
+  3.1-simple-paths: {fps: 30.0, camera_scale: 1.0, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}
+  3.2-compound-paths: {fps: 30.0, camera_scale: 1.0, n_tasks: 50, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}

@@ -212,6 +212,36 @@ THESIS_BENCHMARK_COST: dict[str, Any] = {
 }
 
 
+#: ``tab:simplepathstatsspin`` (lines 1168-1171): per in-place rotation (a)-(d) the samples, the
+#: (x, z) mean position and σ_xz of eq. ``aggstd`` (reconstruction units, "not metres", line
+#: 1209), the yaw samples per bin (36 bins) mean & std, and the same after 1.5·IQR filtering
+THESIS_SPIN_STATS: dict[str, dict[str, float]] = {
+    "a": {"samples": 277, "x_mean": -0.76, "z_mean": 0.31, "sigma_xz_aggstd": 8.58e-2,
+          "per_bin_mean": 7.69, "per_bin_std": 16.5, "filtered_mean": 2.74, "filtered_std": 2.99},
+    "b": {"samples": 260, "x_mean": 0.07, "z_mean": 1.31, "sigma_xz_aggstd": 4.88e-2,
+          "per_bin_mean": 7.22, "per_bin_std": 10.9, "filtered_mean": 3.13, "filtered_std": 2.85},
+    "c": {"samples": 267, "x_mean": -0.01, "z_mean": 0.11, "sigma_xz_aggstd": 1.53e-1,
+          "per_bin_mean": 7.42, "per_bin_std": 14.4, "filtered_mean": 3.06, "filtered_std": 3.78},
+    "d": {"samples": 284, "x_mean": 0.25, "z_mean": 0.37, "sigma_xz_aggstd": 1.27e-1,
+          "per_bin_mean": 7.89, "per_bin_std": 13.3, "filtered_mean": 3.35, "filtered_std": 3.48},
+}
+THESIS_SPIN_LINES = (1168, 1171)
+
+#: ``tab:simplepathstatsline`` (lines 1194-1197): per straight drive (e)-(h) the samples, the
+#: sum of squared residuals to the least-squares line and per sample (reconstruction units²),
+#: the yaw's mean & std (°)
+THESIS_LINE_STATS: dict[str, dict[str, float]] = {
+    "e": {"samples": 523, "residuals_squared": 2395.52, "per_sample": 4.58, "yaw_mean_deg": 356.77, "yaw_std_deg": 3.97},
+    "f": {"samples": 428, "residuals_squared": 2042.28, "per_sample": 4.77, "yaw_mean_deg": 359.73, "yaw_std_deg": 1.90},
+    "g": {"samples": 487, "residuals_squared": 976.93, "per_sample": 2.01, "yaw_mean_deg": 352.62, "yaw_std_deg": 25.8},
+    "h": {"samples": 360, "residuals_squared": 1040.76, "per_sample": 2.89, "yaw_mean_deg": 359.39, "yaw_std_deg": 1.27},
+}
+THESIS_LINE_LINES = (1194, 1197)
+
+#: Experiment 0.4's claim on AMCL (thesis line 618)
+THESIS_AMCL_CLAIM = {"line": 618, "claim": "[AMCL] irrecoverably fails when attempting to localize the robot in the building's symmetrical hallways"}
+
+
 def _norm(name: str) -> str:
     return re.sub(r"[^a-z0-9]", "", name.lower())
 

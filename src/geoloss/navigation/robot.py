@@ -14,7 +14,7 @@ import numpy as np
 
 from geoloss.navigation.floormap import FloorMap
 
-__all__ = ["KOBUKI", "Limits", "OdometryNoise", "PathFollower", "Robot", "wrap"]
+__all__ = ["KOBUKI", "ODOMETRY_NOISE", "Limits", "OdometryNoise", "PathFollower", "Robot", "wrap"]
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
@@ -47,6 +47,10 @@ class OdometryNoise:
     alpha2: float = 0.05
     alpha3: float = 0.05
     alpha4: float = 0.02
+
+
+#: the default wheel-odometry noise (a Kobuki on a hard floor: a few per cent)
+ODOMETRY_NOISE = OdometryNoise()
 
 
 class Robot:

@@ -1,7 +1,8 @@
 """Every plot the book shows. The notebooks call these; they do not draw by hand.
 
 Sections: training results (cumulative error histograms, grids), the loss' geometry (chapter
-2.1); scenes and photogrammetry plots follow below them.
+2.1); scenes and photogrammetry plots follow below them; the navigation chapters' plots are in
+:mod:`geoloss.viz.navigation`, re-exported here.
 """
 
 from __future__ import annotations
@@ -16,6 +17,16 @@ from geoloss import evaluate, geometry, photogrammetry
 from geoloss.errors import GeolossError
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes import build_scene, floor_plan
+from geoloss.viz.navigation import (
+    animate_episode,
+    plot_amcl_traces,
+    plot_compound_path,
+    plot_compound_paths,
+    plot_episodes,
+    plot_floor_map,
+    plot_line_paths,
+    plot_spin_paths,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -36,6 +47,15 @@ __all__ = [
     "plot_sfm_clouds",
     "plot_sfm_timing",
     "plot_sift_keypoints",
+    # geoloss.viz.navigation
+    "animate_episode",
+    "plot_amcl_traces",
+    "plot_compound_path",
+    "plot_compound_paths",
+    "plot_episodes",
+    "plot_floor_map",
+    "plot_line_paths",
+    "plot_spin_paths",
 ]
 
 
