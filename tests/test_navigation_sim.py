@@ -173,3 +173,51 @@ def test_path_tables_put_the_thesis_beside_ours():
     assert t.loc[("a", "mean pose"), "sigma_xz_aggstd"] == 0  # a constant is "perfect"
     assert t.loc[("a", "ours"), "uniform_p"] > 0.99
     assert "σ_xz" in nav.spin_verdict(t) and "mean training pose" in nav.spin_verdict(t)
+
+
+def test_uniform_scan_resamples_columns_to_even_angles():
+    from geoloss.experiments.navigation import uniform_scan
+
+    x = np.linspace(-0.6, 0.6, 101)  # columns evenly spaced in tan(angle)
+    angles = -np.arctan(x)
+    ranges = 1.0 + np.abs(angles)  # a range that tells each beam's angle
+    r, angle_min, inc = uniform_scan(ranges, angles)
+    grid = angle_min + inc * np.arange(len(r))
+    assert angle_min == pytest.approx(angles.min()) and grid[-1] == pytest.approx(angles.max())
+    # each beam holds its nearest column's range: within half a column's angle of its own
+    assert np.abs(r - (1.0 + np.abs(grid))).max() <= np.abs(np.diff(angles)).max() / 2 + 1e-6
+
+
+def test_kidnapped_drive_hides_the_carrying_from_the_odometry():
+    from geoloss.experiments.navigation import kidnapped
+    from geoloss.scenes import trajectories
+
+    first = trajectories.turtlebot_line((0.0, 0.0), (0.0, 2.0), 40)
+    second = trajectories.turtlebot_line((3.0, 0.0), (3.0, 1.0), 20)
+    drive = kidnapped(first, second)
+    assert len(drive) == 60 and np.all(np.diff(drive.t) > 0)
+    step = np.linalg.norm(np.diff(drive.odometry[:, :2], axis=0), axis=1)
+    assert step.max() < 0.1  # the odometry never jumps ...
+    assert np.linalg.norm(drive.truth[40, :2] - drive.truth[39, :2]) > 3  # ... the truth does
+
+
+def test_hallway_centre_of_a_corridor():
+    from geoloss.experiments.navigation import hallway_centre
+
+    cells = np.full((60, 200), OCCUPIED, np.uint8)
+    cells[20:40, :] = FREE  # a corridor from z = 1.0 to 2.0 m at 5 cm cells
+    cells[5:10, 50:60] = FREE  # a closet that is not the corridor
+    floor = FloorMap(cells, 0.05, (0.0, 0.0))
+    assert hallway_centre(floor, 1.0, 9.0) == pytest.approx(1.5, abs=0.05)
+
+
+def test_find_recordings_takes_ros1_bags_and_ros2_folders_and_names_what_is_missing(tmp_path):
+    from geoloss.errors import DataError
+    from geoloss.experiments.navigation import find_recordings
+
+    (tmp_path / "a.bag").write_bytes(b"")
+    (tmp_path / "b").mkdir()
+    assert find_recordings(tmp_path, ["a", "b"]) == {"a": tmp_path / "a.bag", "b": tmp_path / "b"}
+    with pytest.raises(DataError, match=r"c\.bag") as err:
+        find_recordings(tmp_path, ["a", "c"])
+    assert str(tmp_path) in str(err.value)

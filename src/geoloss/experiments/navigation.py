@@ -36,7 +36,7 @@ from geoloss.navigation.simulate import Drive, Kinect, drive_from_trajectory, fl
 from geoloss.scenes import trajectories
 
 __all__ = ["NAV_SCENE", "amcl_summary", "amcl_trace", "amcl_verdict", "hallway_centre", "kidnap_verdict", "kidnapped", "closed_loop", "compound_paths", "floor_maps",
-           "closed_loop_verdict", "compound_table", "compound_verdict", "localiser_network", "network_table", "path_tables", "record_drives", "regress_recording", "simple_paths", "line_verdict", "mean_training_pose", "spin_verdict", "uniform_scan"]
+           "closed_loop_verdict", "compound_table", "find_recordings", "compound_verdict", "localiser_network", "network_table", "path_tables", "record_drives", "regress_recording", "simple_paths", "line_verdict", "mean_training_pose", "spin_verdict", "uniform_scan"]
 
 #: the thesis' lab (Experiment 1.1's rich room): the network's scene and the robot's
 NAV_SCENE = "uwa_lab_rich"
@@ -201,6 +201,26 @@ def uniform_scan(ranges: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, fl
     nearest = np.clip(np.searchsorted(a, grid), 1, len(a) - 1)
     nearest -= (grid - a[nearest - 1]) < (a[nearest] - grid)
     return r[nearest].astype(np.float32), float(grid[0]), float(grid[1] - grid[0])
+
+
+def find_recordings(folder: str | Path, keys) -> dict[str, Path]:
+    """A user's bags for the chapter's paths: ``<folder>/<key>.bag`` (ROS 1) or ``<folder>/<key>``
+    (a rosbag2 folder) per key; a one-line error naming the folder lists what is missing."""
+    from geoloss.errors import DataError
+
+    folder = Path(folder).expanduser()
+    found, missing = {}, []
+    for key in keys:
+        for candidate in (folder / f"{key}.bag", folder / key):
+            if candidate.exists():
+                found[key] = candidate
+                break
+        else:
+            missing.append(f"{key}.bag")
+    if missing:
+        raise DataError(f"no recording {', '.join(missing)} (ROS 1 bags, or rosbag2 folders named by the path)",
+                        path=folder)
+    return found
 
 
 def regress_recording(predictor, recording, batch: int = 16) -> pd.DataFrame:

@@ -180,8 +180,9 @@ class AMCL:
     start puts all the weight on the few particles that happen to fit best, now and then a
     wrong place that augmented MCL does not notice (its average weight never drops). Nav2
     avoids it with an ad-hoc ``1 + Σ p³`` in place of the product. Measured on a 6 × 4 m room
-    from a uniform start, 3000 particles, 360° scan of 60 beams: 0.03 localised 40 runs of 40
-    (7 cm off at the end, when the robot turns), 0.1: 19 of 20 (3 cm), 1: 18 of 20 (1 cm).
+    from a uniform start, 3000 particles, 360° scans of 60 beams: 0.03 localised 40 runs of
+    40 within 10 updates (5.5–8 cm off at the end, in a turn), 0.1: 20 of 20 (2–4 cm; one
+    took 26 updates), 1 (the plain product): 16 of 20 (≤ 2 cm; the others 1.5–3.5 m off).
 
     State: ``particles`` (N×3 poses), ``weights`` (N, summing to 1), :attr:`n`.
     """
@@ -353,8 +354,10 @@ class AMCL:
         random particles occupy bins too, so a lost filter grows. The kept draws' particles
         are then replaced by one low-variance resample of the same number (less variance than
         the independent draws). Unlike Nav2, w_slow and w_fast are not reset after random
-        particles were added (Table 8.3 does not): a reset restarts the ≈20-update wait for
-        w_fast to fall below w_slow, and a lost filter was then seen to stay lost."""
+        particles were added (Table 8.3 does not): a reset makes w_fast start again from
+        w_slow's level, so a few random particles come per bad update instead of more and
+        more; in a kidnapping trial it left 1 run in 4 lost after 120 updates, while without
+        it all 6 were found within 8 updates of the first random particles."""
         w_diff, big = self.w_diff, self.max_particles
         is_random = self.rng.random(big) < w_diff
         draws = self.particles[self.rng.choice(self.n, size=big, p=self.weights)]
@@ -392,6 +395,8 @@ class AMCL:
         """The belief's clusters with a total weight ≥ ``min_weight``, heaviest first: dicts of
         ``weight``, ``pose`` (weighted mean x, z and circular-mean heading), ``size``
         (particles) and ``spread`` (m, weighted RMS distance from the mean position)."""
+        if not self.n:
+            return []
         labels = self._labels()
         out = []
         for label in np.unique(labels):
@@ -409,6 +414,8 @@ class AMCL:
 
     def estimate(self) -> np.ndarray:
         """The pose estimate (x, z, h): the weighted mean of the heaviest cluster."""
+        if not self.n:
+            raise RuntimeError("AMCL: no particles to estimate from")
         return self.clusters(min_weight=0.0)[0]["pose"]
 
     def spread(self) -> float:
