@@ -240,9 +240,10 @@ def _stored_key(path: Path) -> str | None:
 
 def execute_notebook(
     notebook: Path, output: Path, parameters: dict[str, Any], key: str | None = None,
-    timeout_s: int | None = None,
+    timeout_s: int | None = None, progress: bool = False,
 ) -> float:
     """Execute ``notebook`` with papermill into ``output`` (atomically); returns seconds.
+    ``progress``: papermill's bar over the chapter's cells (a long chapter is not a silent wait).
 
     On failure raises :class:`NotebookFailed` naming the notebook and the failing cell; the
     executed copy with the error goes to ``book/_build/failed/`` for inspection.
@@ -259,7 +260,7 @@ def execute_notebook(
     try:
         pm.execute_notebook(
             str(notebook), str(tmp), parameters=parameters, cwd=str(notebook.parent),
-            progress_bar=False, kernel_name="python3", execution_timeout=timeout_s,
+            progress_bar=progress, kernel_name="python3", execution_timeout=timeout_s,
         )
     except pm.PapermillExecutionError as err:
         failed = output.parent.parent / "_build" / "failed" / output.name
@@ -328,7 +329,7 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
         if not force and out.is_file() and _stored_key(out) == key:
             rows.append({"notebook": name, "seconds": 0.0, "status": "up to date"})
             continue
-        seconds = execute_notebook(layout.notebooks / f"{name}.ipynb", out, params, key)
+        seconds = execute_notebook(layout.notebooks / f"{name}.ipynb", out, params, key, progress=progress)
         rows.append({"notebook": name, "seconds": round(seconds, 1), "status": "executed"})
         bar.write(f"  {name}: {seconds:.1f} s")
 

@@ -237,9 +237,14 @@ def regress_recording(predictor, recording, batch: int = 16) -> pd.DataFrame:
     if recording.ground_truth is not None:
         truth = bags.poses_at(recording, recording.image_times_s, "ground_truth")
         df["x"], df["z"], df["yaw_deg"] = truth[:, 0], truth[:, 1], np.degrees(truth[:, 2]) % 360
-        df["position_error_m"] = np.hypot(df.x_hat - df.x, df.z_hat - df.z)
-        df["yaw_error_deg"] = np.abs((df.yaw_hat_deg - df.yaw_deg + 180) % 360 - 180)
+        df = _with_errors(df)
     return df
+
+
+def _with_errors(df: pd.DataFrame) -> pd.DataFrame:
+    """Regressed poses against the truth: the floor distance (m) and the yaw error (°)."""
+    return df.assign(position_error_m=np.hypot(df.x_hat - df.x, df.z_hat - df.z),
+                     yaw_error_deg=np.abs((df.yaw_hat_deg - df.yaw_deg + 180) % 360 - 180))
 
 
 def path_tables(regressed: dict[str, pd.DataFrame],
@@ -255,8 +260,7 @@ def path_tables(regressed: dict[str, pd.DataFrame],
         if mean_pose is not None:
             const = df.assign(x_hat=mean_pose[0], z_hat=mean_pose[1], yaw_hat_deg=mean_pose[2] % 360)
             if "x" in const:
-                const["position_error_m"] = np.hypot(const.x_hat - const.x, const.z_hat - const.z)
-                const["yaw_error_deg"] = np.abs((const.yaw_hat_deg - const.yaw_deg + 180) % 360 - 180)
+                const = _with_errors(const)
             variants.append(("mean pose", const))
         for source, d in variants:
             xz, yaw = d[["x_hat", "z_hat"]].to_numpy(), d["yaw_hat_deg"].to_numpy()
