@@ -19,10 +19,12 @@ notebooks:
     lr: 0.001
   2.3-benchmark:
     # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1): University whole (the claim),
-    # Cambridge's Average¹ four, 7Scenes' Chess at 2.1's scale (its ID 0 and ID 6 runs are 2.1's);
+    # Cambridge's King's College (a cumhists scene) and Shop Facade (Old Hospital and St Mary's,
+    # where nothing is learned at this scale, cost 12 runs: at paper only, with Average¹),
+    # 7Scenes' Chess at 2.1's scale (its ID 0 and ID 6 runs are 2.1's);
     # 10 scenes × 2 losses × 3 seeds; Geometric and Bayesian PoseNet on Chess (LSTM PoseNet, 4×
     # a PoseNet run: at paper only; its cost row is measured all the same)
-    scenes: [chess, kingscollege, oldhospital, shopfacade, stmaryschurch, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
+    scenes: [chess, kingscollege, shopfacade, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
     frame_scales: {chess: 0.25}
     other_methods: [geometric, bayesian]
     other_scenes: [chess]
