@@ -4,7 +4,7 @@ title: "geoloss: geometric losses for camera pose regression"
 author: the geoloss developers
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: ["params/*", "_build", "**.ipynb_checkpoints", "**/.*"]  # .* : temporary files of an interrupted run
+exclude_patterns: ["params/*", "_build", "_vendor", "**.ipynb_checkpoints", "**/.*"]  # .* : temporary files of an interrupted run
 execute:
   execute_notebooks: "off"
 html:
@@ -16,4 +16,8 @@ parse:
 sphinx:
   config:
     html_show_sourcelink: false
+    # MathJax from the book itself (`geoloss book` copies it into _vendor/mathjax, served as
+    # _static/mathjax): no CDN, the math renders offline
+    html_static_path: ["_vendor"]
+    mathjax_path: "mathjax/tex-chtml.js"
     suppress_warnings: ["mystnb.unknown_mime_type"]

@@ -1,6 +1,7 @@
 """The notebook → book pipeline: profiles, clean notebooks, papermill execution, the HTML build."""
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def smoke_layout(tmp_path_factory):
     root = tmp_path_factory.mktemp("bookcopy")
     (root / "notebooks").symlink_to(ROOT / "notebooks")
     (root / "src").symlink_to(ROOT / "src")
-    shutil.copytree(ROOT / "book", root / "book", ignore=shutil.ignore_patterns("_build", "chapters"))
+    shutil.copytree(ROOT / "book", root / "book", ignore=shutil.ignore_patterns("_build", "chapters", "_vendor"))
     return book.BookLayout(root)
 
 
@@ -82,9 +83,18 @@ def test_book_builds_html(smoke_layout):
     index = book.build_html(smoke_layout)
     assert index.is_file()
     html = smoke_layout.html
+    math_pages = 0
     for name in book.chapter_names(smoke_layout):
         page = (html / "chapters" / f"{name}.html").read_text()
         assert "Traceback" not in page
+        # MathJax comes from the book itself, not a CDN: the math renders offline
+        scripts = re.findall(r'<script[^>]*src="([^"]*mathjax[^"]*)"', page, flags=re.I)
+        assert all(s.startswith("../_static/mathjax/") for s in scripts), scripts
+        assert "cdn.jsdelivr.net" not in page
+        math_pages += bool(scripts)
+    assert math_pages >= 1  # chapter 3.1 writes eq. aggstd in LaTeX
+    assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
+    assert (html / "_static" / "mathjax" / "output" / "chtml" / "fonts" / "woff-v2" / "MathJax_Main-Regular.woff").is_file()
 
 
 def test_failing_notebook_names_itself_and_the_cell(tmp_path):
@@ -139,3 +149,14 @@ def test_a_profile_scheduler_sends_the_chapters_grids_to_dask(tmp_path, monkeypa
     assert runs.executor(workers=2) == "dask" and made == ["tcp://head:8786"]
     monkeypatch.delenv("GEOLOSS_SCHEDULER")
     assert isinstance(runs.executor(workers=2), runs.LocalProcesses)
+
+
+def test_mathjax_is_installed_once_and_atomically(tmp_path):
+    layout = book.BookLayout(tmp_path)
+    (tmp_path / "book").mkdir()
+    target = book.install_mathjax(layout)
+    assert (target / "tex-chtml.js").is_file() and (target / ".version").read_text().startswith("3.")
+    mtime = (target / "tex-chtml.js").stat().st_mtime_ns
+    assert book.install_mathjax(layout) == target  # the same version: nothing copied again
+    assert (target / "tex-chtml.js").stat().st_mtime_ns == mtime
+    assert [p.name for p in target.parent.iterdir()] == ["mathjax"]  # no temporary left

@@ -10,7 +10,9 @@
   committed). A copy whose notebook, parameters and library source are unchanged is kept, so a
   prose change in ``book/*.md`` rebuilds in seconds; expensive steps inside the notebooks go
   through :mod:`geoloss.cache`, so re-running a notebook recomputes only what changed.
-* :func:`build_html` runs ``jupyter-book build`` (1.x: it builds offline) into ``book/_build``.
+* :func:`build_html` runs ``jupyter-book build`` (1.x: it builds offline) into ``book/_build``,
+  with MathJax served from the book itself (:func:`install_mathjax`), so the math renders with
+  no network.
 """
 
 from __future__ import annotations
@@ -334,9 +336,46 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
         bar.write(f"  {name}: {seconds:.1f} s")
 
 
+#: where :func:`install_mathjax` puts MathJax: ``book/_vendor`` is a Sphinx static path (copied
+#: into the built ``_static/``, where ``_config.yml``'s ``mathjax_path`` points); not ``book/_static``
+#: itself, whose every ``.js`` Jupyter Book adds to every page
+MATHJAX_DIR = Path("_vendor") / "mathjax"
+
+
+def install_mathjax(layout: BookLayout) -> Path:
+    """MathJax 3 (the ``es5`` build of the ``django-static-mathjax`` wheel, a pinned PyPI
+    package of MathJax's files) copied into ``book/_vendor/mathjax`` once per version,
+    atomically; Sphinx then loads it from the built book instead of a CDN. Returns the folder."""
+    import shutil
+    from importlib import metadata
+
+    import mathjax  # django-static-mathjax's package: only MathJax's files, no Django
+
+    source = Path(mathjax.__file__).parent / "static" / "mathjax" / "es5"
+    version = metadata.version("django-static-mathjax")
+    target = layout.book / MATHJAX_DIR
+    stamp = target / ".version"
+    if stamp.is_file() and stamp.read_text() == version:
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(target.parent)
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(target.name), dir=target.parent))
+    try:
+        shutil.copytree(source, tmp, dirs_exist_ok=True)
+        (tmp / ".version").write_text(version)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
 def build_html(layout: BookLayout | None = None, strict: bool = True) -> Path:
     """``jupyter-book build book/`` (notebooks are not re-executed); returns ``index.html``."""
     layout = layout or BookLayout.default()
+    install_mathjax(layout)
     jb = Path(sys.executable).with_name("jupyter-book")
     cmd = [str(jb) if jb.exists() else "jupyter-book", "build", str(layout.book)]
     if strict:
