@@ -123,7 +123,7 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     t, steps = 0.0, 0
     trace_t, trace_truth, trace_belief = [0.0], [robot.pose.copy()], [belief.copy()]
     while t < max_time and robot.collisions < max_collisions and math.dist(belief[:2], goal) > stop_radius:
-        if follower is None or _off_path(follower, belief, replan_distance):
+        if follower is None or follower.distance_ahead(belief) > replan_distance:
             try:
                 path = smooth(plan_map, plan(plan_map, nearest_free(plan_map, belief[:2]),
                                              nearest_free(plan_map, goal)))
@@ -154,11 +154,6 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
                    final_error, t, robot.collisions,
                    float(np.linalg.norm(truth[:, :2] - belief_a[:, :2], axis=1).mean()),
                    max(replans - 1, 0), np.array(trace_t), truth, belief_a)
-
-
-def _off_path(follower: PathFollower, belief: np.ndarray, limit: float) -> bool:
-    dense = follower._dense[follower._index:]
-    return float(np.linalg.norm(dense - belief[:2], axis=1).min()) > limit
 
 
 def episodes_table(episodes: list[Episode]) -> pd.DataFrame:

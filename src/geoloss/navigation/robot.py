@@ -146,6 +146,10 @@ class PathFollower:
     def goal(self) -> np.ndarray:
         return self._dense[-1]
 
+    def distance_ahead(self, point: np.ndarray) -> float:
+        """Distance (m) from a floor point to the part of the path not yet passed."""
+        return float(np.linalg.norm(self._dense[self._index:] - np.asarray(point)[:2], axis=1).min())
+
     def command(self, pose: np.ndarray) -> tuple[float, float]:
         """``(v, w)`` for a robot that believes it is at ``pose``."""
         rest = self._dense[self._index:]

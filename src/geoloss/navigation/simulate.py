@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +22,6 @@ from geoloss.navigation.floormap import THESIS_PX_PER_M, FloorMap
 from geoloss.navigation.robot import (
     ODOMETRY_NOISE,
     OdometryNoise,
-    Robot,
     _compose,
     _decompose,
     wrap,
@@ -158,20 +156,3 @@ def scan_from_depth(depth: np.ndarray, camera, rows: int = 5, max_range: float =
     ranges = d * np.sqrt(1 + x ** 2)
     ranges[~(ranges <= max_range)] = np.inf
     return ranges, -np.arctan(x)
-
-
-def path_xz_heading(xz: np.ndarray) -> np.ndarray:
-    """Headings (rad, yaw convention) along a polyline of floor points (the last repeats)."""
-    d = np.diff(np.asarray(xz, dtype=float), axis=0)
-    h = np.arctan2(d[:, 0], d[:, 1])
-    return np.append(h, h[-1]) if len(h) else np.zeros(len(xz))
-
-
-def robot_for(floor: FloorMap | None, pose, noise: OdometryNoise = ODOMETRY_NOISE, seed: int = 0) -> Robot:
-    """A :class:`Robot` at a floor pose (collisions against ``floor``)."""
-    return Robot(floor, tuple(float(v) for v in pose), noise=noise, seed=seed)
-
-
-def distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Floor distance (m) between two poses or points."""
-    return float(math.hypot(a[0] - b[0], a[1] - b[1]))
