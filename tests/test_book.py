@@ -90,7 +90,8 @@ def test_book_builds_html(smoke_layout):
         # MathJax comes from the book itself, not a CDN: the math renders offline
         scripts = re.findall(r'<script[^>]*src="([^"]*mathjax[^"]*)"', page, flags=re.I)
         assert all(s.startswith("../_static/mathjax/") for s in scripts), scripts
-        assert "cdn.jsdelivr.net" not in page
+        # (the Jupyter widgets' html-manager still comes from jsdelivr: tqdm's widget outputs)
+        assert not re.search(r"""https?://[^"']*mathjax""", page, flags=re.I)
         math_pages += bool(scripts)
     assert math_pages >= 1  # chapter 3.1 writes eq. aggstd in LaTeX
     assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
