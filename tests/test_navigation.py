@@ -172,3 +172,15 @@ def test_wrap():
     assert wrap(3 * math.pi) == pytest.approx(math.pi)
     assert wrap(-math.pi) == pytest.approx(math.pi)
     assert np.allclose(wrap(np.array([0.1, 2 * math.pi + 0.1])), [0.1, 0.1])
+
+
+def test_the_odometry_of_a_backward_step_is_noisy_not_an_error():
+    import numpy as np
+
+    from geoloss.navigation.robot import OdometryNoise, Robot
+
+    robot = Robot(None, (0.0, 0.0, 0.0), noise=OdometryNoise(), seed=0)
+    for _ in range(10):
+        robot.step(-0.3, 0.0, 0.1)  # reversing: the translation is negative
+    assert robot.pose[1] == pytest.approx(-0.3)
+    assert 0 < np.linalg.norm(robot.odometry[:2] - robot.pose[:2]) < 0.1

@@ -94,12 +94,18 @@ class Robot:
         rot1, trans, rot2 = _decompose(self.pose, new)
         self.travelled += trans
         self.pose = new
-        n = self.noise
-        rot1 += self.rng.normal(0, n.alpha1 * abs(rot1) + n.alpha2 * trans)
-        trans += self.rng.normal(0, n.alpha3 * trans + n.alpha4 * (abs(rot1) + abs(rot2)))
-        rot2 += self.rng.normal(0, n.alpha1 * abs(rot2) + n.alpha2 * trans)
-        self.odometry = _compose(self.odometry, rot1, trans, rot2)
+        self.odometry = _compose(self.odometry, *noisy_motion(self.rng, self.noise, rot1, trans, rot2))
         return self.pose.copy()
+
+
+def noisy_motion(rng: np.random.Generator, noise: OdometryNoise, rot1: float, trans: float,
+                 rot2: float) -> tuple[float, float, float]:
+    """What wheel odometry reports for a true rotate–translate–rotate step: each part perturbed
+    with the noise of :class:`OdometryNoise` (a backward step's |translation| sets its spread)."""
+    rot1 += rng.normal(0, noise.alpha1 * abs(rot1) + noise.alpha2 * abs(trans))
+    trans += rng.normal(0, noise.alpha3 * abs(trans) + noise.alpha4 * (abs(rot1) + abs(rot2)))
+    rot2 += rng.normal(0, noise.alpha1 * abs(rot2) + noise.alpha2 * abs(trans))
+    return rot1, trans, rot2
 
 
 def _decompose(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:

@@ -24,6 +24,7 @@ from geoloss.navigation.robot import (
     OdometryNoise,
     _compose,
     _decompose,
+    noisy_motion,
     wrap,
 )
 
@@ -82,11 +83,7 @@ def _odometry(truth: np.ndarray, noise: OdometryNoise, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     out = [truth[0].copy()]
     for a, b in zip(truth[:-1], truth[1:], strict=True):
-        rot1, trans, rot2 = _decompose(a, b)
-        rot1 += rng.normal(0, noise.alpha1 * abs(rot1) + noise.alpha2 * abs(trans))
-        trans += rng.normal(0, noise.alpha3 * abs(trans) + noise.alpha4 * (abs(rot1) + abs(rot2)))
-        rot2 += rng.normal(0, noise.alpha1 * abs(rot2) + noise.alpha2 * abs(trans))
-        out.append(_compose(out[-1], rot1, trans, rot2))
+        out.append(_compose(out[-1], *noisy_motion(rng, noise, *_decompose(a, b))))
     return np.array(out)
 
 
