@@ -16,6 +16,7 @@ parts:
       - file: chapters/2.1-loss-formulations
       - file: chapters/2.2-hyperparameters
       - file: chapters/2.3-benchmark
+      - file: chapters/4.1-refinement
   - caption: Navigation
     chapters:
       - file: chapters/0.4-amcl-baseline

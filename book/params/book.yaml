@@ -35,6 +35,17 @@ notebooks:
     cost_batch: 32
     cost_batches: [1, 32]
     cost_runs: 3
+  # refinement (issue 13): chapter 2.1's Chess networks (ID 0, ID 6, seed 0: cached runs) refined
+  4.1-refinement:
+    frame_scale: 0.25
+    iterations: 600
+    lr: 0.001
+    max_queries: 100
+    sweep_queries: 30
+    sweep_candidates: [8, 16, 32, 64]
+    sweep_widths: [160, 320]
+    sweep_sample_rounds: 6
+    sweep_match_rounds: 3
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}

@@ -29,6 +29,21 @@ notebooks:
     lr_schedule: constant
     weight_decay: 0.0
     start_at_mean: false
+  4.1-refinement:
+    # the suite's Chess (refinement renders the scene's model: a real 7Scenes scene has none)
+    regime: finetune
+    iterations: 30000
+    lr: 0.0001
+    backbone: googlenet
+    head: posenet
+    lr_schedule: constant
+    weight_decay: 0.0
+    start_at_mean: false
+    max_queries: null
+    sweep_queries: 100
+    sweep_candidates: [8, 16, 32, 64, 128]
+    sweep_widths: [160, 320, 640]
+    sweep_sample_rounds: 8
   2.3-benchmark:
     scenes: [chess, fire, heads, office, pumpkin, redkitchen, stairs, greatcourt, kingscollege, oldhospital, shopfacade, stmaryschurch, street, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich]
     other_scenes: null     # every method on every scene

@@ -55,7 +55,9 @@ def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
     nearest training pose to each test pose, :func:`geoloss.baselines.pose_oracle`: a regressor
     that interpolates between training poses has little chance below it) and, with
     ``retrieval``, nearest-image **retrieval** by the frozen EfficientNet-Lite0's pooled
-    features (median position m / rotation °)."""
+    features (median position m / rotation °). The features are read from (or written to) the
+    cache the spatial head trains on — the book's regime —, so the chapters that train on these
+    datasets extract nothing again."""
     from tqdm.auto import tqdm
 
     rows = []
@@ -69,7 +71,7 @@ def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
                    "test frames": int((table["split"] == split).sum()),
                    "oracle m": oracle["median_position_m"], "oracle °": oracle["median_rotation_deg"]}
             if retrieval:
-                found = evaluate.summary(baselines.descriptor_retrieval(table, split))
+                found = evaluate.summary(baselines.descriptor_retrieval(table, split, head="spatial"))
                 row.update({"retrieval m": found["median_position_m"],
                             "retrieval °": found["median_rotation_deg"]})
             rows.append(row)

@@ -44,7 +44,7 @@ from geoloss.config import RunConfig
 __all__ = ["DaskExecutor", "Executor", "LocalProcesses", "executor", "prepare_features", "run",
            "mc_samples", "read_table", "run_grid", "run_key", "task_key"]
 
-_RUNS_VERSION = 4
+_RUNS_VERSION = 5  # 5: errors.csv holds the estimated pose (px_hat … qz_hat) too
 #: retries of a Dask task whose run raised (a dead worker's task is rescheduled regardless)
 DASK_RETRIES = 1
 #: MC-dropout passes of a Bayesian PoseNet run's evaluation (Kendall & Cipolla 2016 use 40)
@@ -92,7 +92,8 @@ def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = F
     """Train and evaluate one run (cached); returns its folder.
 
     ``table``: ``config.dataset`` already read (else it is read here). The folder holds
-    ``errors.csv`` (per test frame: position_error_m, rotation_error_deg, failed; a Bayesian
+    ``errors.csv`` (per test frame: the image, the estimate px_hat … qz_hat, position_error_m,
+    rotation_error_deg, failed; a Bayesian
     PoseNet run's pose is the mean of :data:`MC_SAMPLES` MC-dropout passes, and its file adds
     the uncertainties position_uncertainty_m2 and rotation_uncertainty),
     ``summary.json`` (:func:`geoloss.evaluate.summary`, ``train_seconds``, the loss ID, seed and
@@ -117,7 +118,9 @@ def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = F
                                        folder, table, progress=progress)
         model, _ = regimes.load_run(checkpoint)
         summary: dict[str, Any] = {"train_seconds": time.perf_counter() - started}
-        columns = ["position_error_m", "rotation_error_deg", "failed"]
+        # the estimate is kept beside its error: chapter 4.1 refines it by rendering
+        columns = ["image", "px_hat", "py_hat", "pz_hat", "qw_hat", "qx_hat", "qy_hat", "qz_hat",
+                   "position_error_m", "rotation_error_deg", "failed"]
         if mc_samples(config):
             columns += ["position_uncertainty_m2", "rotation_uncertainty"]
         for split in splits:

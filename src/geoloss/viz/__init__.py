@@ -43,6 +43,7 @@ __all__ = [
     "plot_grid_cells",
     "plot_loss_geometry",
     "plot_loss_pull",
+    "plot_refinement_tradeoff",
     "plot_sfm_cloud",
     "plot_sfm_clouds",
     "plot_sfm_timing",
@@ -158,6 +159,36 @@ def plot_learning_curves(logs: Mapping[str, pd.DataFrame], ax: Axes | None = Non
     ax.set_ylabel(f"training loss (mean of {window} steps)")
     ax.legend(fontsize=8)
     return ax
+
+
+def plot_refinement_tradeoff(curves: pd.DataFrame, goal_factor: float | None = 5.0,
+                             goal_seconds: float | None = 1.0):
+    """Chapter 4.1's speed / accuracy curves (:func:`geoloss.experiments.refinement.round_curves`):
+    median position (m) and rotation (°) error against the mean seconds a query, one line per
+    refinement, a marker per round (round 0: the network's estimate). Log scales; the goal (the
+    network's median / ``goal_factor`` at ≤ ``goal_seconds``) shaded."""
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    labels = list(dict.fromkeys(curves["refinement"]))
+    palette = dict(zip(labels, sns.color_palette(n_colors=max(len(labels), 1)), strict=False))
+    for ax, column in zip(axes, ("median position (m)", "median rotation (°)"), strict=True):
+        for label in labels:
+            g = curves[curves["refinement"] == label].sort_values("round")
+            ax.plot(g["seconds / query"], g[column], marker="o", markersize=3.5, color=palette[label], label=label)
+        start = curves.loc[curves["round"] == 0, column].median()
+        if goal_factor and goal_seconds and np.isfinite(start):
+            floor = min(float(curves[column].min()), start / goal_factor) / 3
+            ax.fill_between([0, goal_seconds], floor, start / goal_factor, color="0.85", zorder=0,
+                            label=f"goal: ≤ 1/{goal_factor:g} of the network, ≤ {goal_seconds:g} s")
+        ax.set_yscale("log")
+        ax.set_xlabel("seconds a query (one core)")
+        ax.set_ylabel(column)
+        ax.set_xlim(left=0)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def plot_uncertainty(frames: pd.DataFrame, title: str | None = None):
