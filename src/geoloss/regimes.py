@@ -131,7 +131,15 @@ def train_heads(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,
     # auxiliary regressors cannot change how the final regressor (the one evaluated) trains, and
     # would cost a third of every step. Learned weighting couples them (s_x, s_q): all three train.
     final_only = config.loss_id != LEARNED
-    return train(HeadModel(model, final_only=final_only), features.feature_set(), config,
+    data = features.feature_set()
+    if final_only:
+        # the final regressor reads the last tap alone: the batches skip the auxiliary taps, and
+        # the float16 map is widened once here instead of at every step (same values, same
+        # memory layout, so the same numbers; about 15 % of a step)
+        n = len(data)
+        empty = torch.empty(n, 0)
+        data = replace(data, features=(empty, empty, data.features[2].float()))
+    return train(HeadModel(model, final_only=final_only), data, config,
                  out_dir, resume=resume, progress=progress, final_regressor_only=final_only)
 
 
