@@ -23,8 +23,10 @@ install: $(STAMP)
 book: install
 	$(BIN)/geoloss book --profile $(PROFILE)
 
-## make test: lint, unit tests, every notebook at the smoke profile, and a book build
+## make test: lint, unit tests, every notebook at the smoke profile, a book build and a headless
+## browser reading it (Debian's chromium, installed here)
 test: install
+	@bash scripts/system-deps.sh chromium
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest
 

@@ -13,6 +13,7 @@ parts:
       - file: chapters/1.1-room-photogrammetry-rich
   - caption: Pose regression
     chapters:
+      - file: chapters/2.0-primer
       - file: chapters/2.1-loss-formulations
       - file: chapters/2.2-hyperparameters
       - file: chapters/2.3-benchmark

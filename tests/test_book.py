@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import pytest
 
 from geoloss import book
@@ -96,6 +97,65 @@ def test_book_builds_html(smoke_layout):
     assert math_pages >= 1  # chapter 3.1 writes eq. aggstd in LaTeX
     assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
     assert (html / "_static" / "mathjax" / "output" / "chtml" / "fonts" / "woff-v2" / "MathJax_Main-Regular.woff").is_file()
+
+
+@pytest.fixture(scope="module")
+def built_book(smoke_layout):
+    """The smoke book's HTML (built by :func:`test_book_builds_html` when it ran first)."""
+    if not (smoke_layout.html / "index.html").is_file():
+        book.execute_notebooks("smoke", layout=smoke_layout, progress=False)
+        book.build_html(smoke_layout)
+    return smoke_layout
+
+
+@pytest.mark.book
+def test_a_browser_shows_the_front_page_and_a_chapter(built_book, tmp_path):
+    """Headless Chromium (offline: its proxy is unreachable) renders the front page and the
+    primer; the screenshots are not blank: text, a sidebar and figures make them vary."""
+    from PIL import Image
+
+    for page in ("index.html", "chapters/2.0-primer.html"):
+        png = book.screenshot(built_book.html / page, tmp_path / f"{Path(page).stem}.png", size=(1280, 900))
+        with Image.open(png) as im:
+            assert im.size == (1280, 900)
+            grey = np.asarray(im.convert("L"), float)
+        assert grey.std() > 20 and (grey < 100).mean() > 0.01, f"{page} looks blank"
+
+
+@pytest.mark.book
+def test_math_renders_offline_in_a_browser(built_book):
+    """Every math element of the primer is typeset by the book's own MathJax with the network
+    cut off (no CDN could have served it), and none is a MathJax error."""
+    page = built_book.html / "chapters" / "2.0-primer.html"
+    static = len(re.findall(r'class="math', page.read_text()))
+    dom = book.rendered_dom(page)
+    assert static >= 4
+    assert len(re.findall(r"<mjx-container", dom)) >= static
+    assert "<mjx-merror" not in dom
+
+
+@pytest.mark.book
+def test_every_link_image_and_table_of_the_book_resolves(built_book):
+    assert book.broken_references(built_book.html) == []
+    for name in book.chapter_names(built_book):
+        executed = nbformat.read(built_book.chapters / f"{name}.ipynb", as_version=4)
+        tables = sum("<table" in "".join(o.get("data", {}).get("text/html", ""))
+                     for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", []))
+        images = sum("image/png" in o.get("data", {})
+                     for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", []))
+        page = (built_book.html / "chapters" / f"{name}.html").read_text()
+        assert page.count("<table") >= tables, name
+        assert len(re.findall(r"<img ", page)) >= images, name
+
+
+def test_broken_references_names_the_page_and_the_target(tmp_path):
+    (tmp_path / "a.html").write_text('<p id="here"><a href="b.html#there">b</a><a href="#here">x</a>'
+                                     '<img src="missing.png"><img src="https://example.org/x.png">'
+                                     '<a href="https://example.org">ok</a></p>')
+    (tmp_path / "b.html").write_text('<p id="elsewhere"></p>')
+    problems = book.broken_references(tmp_path)
+    assert problems == ["a.html: link b.html#there (no #there)", "a.html: image missing.png (no missing.png)",
+                        "a.html: image from the network https://example.org/x.png"]
 
 
 def test_failing_notebook_names_itself_and_the_cell(tmp_path):

@@ -2,6 +2,7 @@
 # Every notebook also receives `profile: paper`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
+  2.0-primer: {}   # figures only: the same at every profile
   datasets: {}
   2.1-loss-formulations:
     regime: finetune       # end to end, as the thesis (needs a GPU to finish in hours)

@@ -2,6 +2,7 @@
 # Every notebook also receives `profile: smoke`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
+  2.0-primer: {}   # figures only: the same at every profile
   datasets:
     suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
   0.2-building-photogrammetry: {}

@@ -41,6 +41,7 @@ __all__ = [
     "plot_uncertainty",
     "plot_frames",
     "plot_grid_cells",
+    "plot_loss_balance",
     "plot_loss_geometry",
     "plot_loss_pull",
     "plot_refinement_tradeoff",
@@ -289,13 +290,17 @@ def plot_loss_geometry(ax=None, p=(0.0, 0.0), view_deg: float = 60.0, p_hat=(1.6
 
 
 def plot_loss_pull(loss_ids=("0", "2", "3", "6"), theta: str = "view", extent: float = 1.0,
-                   n: int = 21, view_deg: float = 90.0):
+                   n: int = 21, view_deg: float = 90.0, **loss_options):
     """How each loss pulls a position prediction: ``−∂L/∂p̂_3`` (arrows) and ``L`` (shading)
     over predictions ``p̂_3`` in the x–z plane around the ground truth at the origin, the camera
     looking along ``view_deg`` (degrees from +x in the x–z plane); rotation predictions exact.
 
     One sample (the two reductions agree); all three regressors predict the same ``p̂``.
+    ``loss_options`` go to every loss but ID 0's θ (e.g. ``gamma=(γ_θ, γ_d)`` of IDs 5 and 6,
+    ``omega`` of the default terms).
     """
+    import inspect
+
     import matplotlib.pyplot as plt
     import torch
 
@@ -311,6 +316,8 @@ def plot_loss_pull(loss_ids=("0", "2", "3", "6"), theta: str = "view", extent: f
                              sharey=True, squeeze=False)
     for ax, loss_id in zip(axes[0], loss_ids, strict=True):
         opts = {"theta": theta} if loss_id != "0" else {}
+        accepted = inspect.signature(losses._FUNCTIONS[loss_id]).parameters
+        opts.update({k: v for k, v in loss_options.items() if k in accepted})
         loss = losses.get(loss_id, reduction="mean", **opts)
         value = np.empty(X.size)
         grad = np.empty((X.size, 3))
@@ -332,6 +339,30 @@ def plot_loss_pull(loss_ids=("0", "2", "3", "6"), theta: str = "view", extent: f
     axes[0, 0].set_ylabel("z (m)")
     fig.suptitle(f"−∂L/∂p̂₃ around the ground truth (red: viewing direction; θ reading: {theta})",
                  fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_loss_balance(position_error_m: float = 0.3, rotation_error_deg: float = 7.0,
+                      betas=(1.0, 10.0, 100.0, 150.0, 250.0, 500.0, 1000.0), omega: float = 1.0):
+    """PoseNet's trade-off (ID 0's final regressor): the position term ``ω‖p̂ − p‖`` against the
+    rotation term ``β‖q̂ − q‖`` for a prediction ``position_error_m`` and ``rotation_error_deg``
+    off, over ``betas`` (unit quaternions φ apart: ``‖q̂ − q‖ = 2 sin(φ/4)``). Where the bars
+    cross, a step that halves either error lowers the loss as much."""
+    import matplotlib.pyplot as plt
+
+    betas = np.asarray(betas, float)
+    position = np.full_like(betas, omega * position_error_m)
+    rotation = betas * 2 * np.sin(np.radians(rotation_error_deg) / 4)
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    x = np.arange(len(betas))
+    ax.bar(x - 0.2, position, 0.4, label=f"ω‖p̂ − p‖ ({position_error_m:g} m, ω = {omega:g})")
+    ax.bar(x + 0.2, rotation, 0.4, label=f"β‖q̂ − q‖ ({rotation_error_deg:g}°)")
+    ax.set_xticks(x, [f"{b:g}" for b in betas])
+    ax.set_yscale("log")
+    ax.set_xlabel("β")
+    ax.set_ylabel("term of the loss")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
