@@ -8,6 +8,7 @@ parts:
       - file: chapters/scenes
   - caption: Photogrammetry
     chapters:
+      - file: chapters/0.1-lidar-renders
       - file: chapters/0.2-building-photogrammetry
       - file: chapters/0.3-room-photogrammetry-plain
       - file: chapters/1.1-room-photogrammetry-rich

@@ -47,6 +47,17 @@ notebooks:
     sweep_widths: [160, 320]
     sweep_sample_rounds: 6
     sweep_match_rounds: 3
+  # issue 13: the lab scanned from 6 stations, every variant, 3 seeds, the network of 2.x's regime
+  0.1-lidar-renders:
+    stations: 6
+    face_px: 160
+    photo_px: 480
+    depth: 8
+    variants: ["photoreal (the true scene)", "Poisson mesh, scan colours", "Poisson mesh, sparse scan", "Poisson mesh, photo colours", "true surface, scan colours"]
+    seeds: [0, 1, 2]
+    iterations: 600
+    lr: 0.001
+    max_queries: 50
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}

@@ -60,6 +60,22 @@ notebooks:
     cost_batch: 75
     cost_batches: [1, 32]
     cost_runs: 20
+  0.1-lidar-renders:
+    stations: 9
+    face_px: 320
+    photo_px: 960
+    depth: 9
+    variants: ["photoreal (the true scene)", "Poisson mesh, scan colours", "Poisson mesh, sparse scan", "Poisson mesh, photo colours", "true surface, scan colours", "Poisson mesh, depth 7"]
+    seeds: [0, 1, 2, 3, 4]
+    regime: finetune
+    iterations: 30000
+    lr: 0.0001
+    backbone: googlenet
+    head: posenet
+    lr_schedule: constant
+    weight_decay: 0.0
+    start_at_mean: false
+    max_queries: null
   0.2-building-photogrammetry: {frames: 200, camera_scale: 0.25, stride: 5}
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, regime: finetune, backbone: googlenet, head: posenet, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}

@@ -5,6 +5,7 @@ notebooks:
   2.0-primer: {}   # figures only: the same at every profile
   datasets:
     suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
+  0.1-lidar-renders: {}   # 2 stations, 64 px, 3 variants, one seed, 10 iterations
   0.2-building-photogrammetry: {}
   0.3-room-photogrammetry-plain: {}
   1.1-room-photogrammetry-rich: {timing_frames: [20], timing_sequences: 2}  # exercises every matcher

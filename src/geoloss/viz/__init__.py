@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "plot_camera_paths",
+    "plot_cloud_and_mesh",
     "plot_cumulative_errors",
     "plot_cumulative_errors_pair",
     "plot_cumulative_grid",
@@ -363,6 +364,39 @@ def plot_loss_balance(position_error_m: float = 0.3, rotation_error_deg: float =
     ax.set_xlabel("β")
     ax.set_ylabel("term of the loss")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_cloud_and_mesh(cloud, mesh, eye, target, size: tuple[int, int] = (480, 360), fx: float = 220.0):
+    """``fig:pointcloudmesh``: the coloured scan (each point a pixel, nearest in front) beside
+    its Poisson mesh (vertex colours), both seen by one pinhole camera at ``eye`` looking at
+    ``target`` (m); ``cloud``: a :class:`~geoloss.scenes.lidar.Scan`, ``mesh``: a
+    :class:`~geoloss.scenes.lidar.Mesh`."""
+    import matplotlib.pyplot as plt
+
+    from geoloss.scenes.cameras import Camera
+    from geoloss.scenes.lidar import SurfaceRenderer
+
+    w, h = size
+    cam = Camera("overview", w, h, fx=fx, fy=fx, cx=(w - 1) / 2, cy=(h - 1) / 2)
+    q = geometry.look_at(np.asarray(eye, float), np.asarray(target, float))
+    Xc = (cloud.points - np.asarray(eye, float)) @ quat_to_matrix(q)
+    front = Xc[:, 2] > 0.05
+    Xc, colours = Xc[front], cloud.colours[front]
+    col = np.rint(cam.fx * Xc[:, 0] / Xc[:, 2] + cam.cx).astype(int)
+    row = np.rint(cam.fy * Xc[:, 1] / Xc[:, 2] + cam.cy).astype(int)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    order = np.argsort(-Xc[inside, 2])  # far first: the nearest point of a pixel is written last
+    splat = np.full((h, w, 3), 255, np.uint8)
+    splat[row[inside][order], col[inside][order]] = colours[inside][order]
+    surface, _ = SurfaceRenderer(mesh.vertices, mesh.triangles, cam, colours=mesh.colours).render(eye, q)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, image, title in zip(axes, (splat, surface), (f"scan: {len(cloud.points):,} points shown",
+                                                         f"Poisson mesh: {len(mesh.triangles):,} triangles"), strict=True):
+        ax.imshow(image)
+        ax.set_title(title, fontsize=10)
+        ax.axis("off")
     fig.tight_layout()
     return fig
 
