@@ -24,3 +24,6 @@ parts:
       - file: chapters/0.4-amcl-baseline
       - file: chapters/3.1-simple-paths
       - file: chapters/3.2-compound-paths
+  - caption: Results
+    chapters:
+      - file: chapters/results

@@ -3,6 +3,7 @@
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
+  results: {}      # reads the executed chapters: executed last
   datasets: {}
   2.1-loss-formulations:
     frame_scale: 0.25    # Chess: 1000 training / 500 test / 500 novel-path frames (the suite's book scale is 1/20)

@@ -3,6 +3,7 @@
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
+  results: {}      # reads the executed chapters: executed last
   datasets: {}
   2.1-loss-formulations:
     regime: finetune       # end to end, as the thesis (needs a GPU to finish in hours)

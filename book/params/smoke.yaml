@@ -3,6 +3,7 @@
 # parameters cell; anything not listed keeps the notebook's default.
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
+  results: {}      # reads the executed chapters: executed last
   datasets:
     suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
   0.1-lidar-renders: {}   # 2 stations, 64 px, 3 variants, one seed, 10 iterations

@@ -28,7 +28,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
@@ -36,6 +36,9 @@ from geoloss.cache import remove_stale_temporaries, temp_prefix
 from geoloss.errors import GeolossError
 from geoloss.paths import project_root
 from geoloss.profiles import PROFILES
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 _META_KEY = "geoloss"
 
@@ -190,8 +193,63 @@ def typed_results(notebook: str | Path) -> list[str]:
     return found
 
 
-def chapter_names(layout: BookLayout | None = None) -> list[str]:
-    """Notebook names in book order: the ``chapters/<name>`` entries of ``book/_toc.yml``."""
+def _reads_chapters(notebook: Path) -> bool:
+    """Whether a notebook's metadata says it reads the other executed chapters
+    (``"geoloss": {"reads_chapters": true}``: the results chapter)."""
+    try:
+        return bool(json.loads(notebook.read_text())["metadata"].get(_META_KEY, {}).get("reads_chapters"))
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+#: a computed verdict's word, as the chapters print it in bold
+_VERDICT_RE = re.compile(r"\*\*(confirmed|refuted|inconclusive|partly reproduced|not reproduced|reproduced|"
+                         r"not met|met)\b[^*]*\*\*", re.I)
+
+
+def chapter_verdicts(chapters: str | Path | None = None) -> pd.DataFrame:
+    """What each executed chapter concluded: the Markdown its code cells displayed (the computed
+    sentences; a chapter's prose cells are not read), one row per chapter in book order with
+    ``profile``, ``verdicts`` (the sentences, joined), ``status`` (the bold verdict words found:
+    confirmed / refuted / inconclusive / (partly, not) reproduced / (not) met) and ``executed`` (whether the chapter has
+    been executed). ``chapters``: the executed chapters' folder (default ``$GEOLOSS_CHAPTERS``,
+    which ``geoloss book`` sets, else ``book/chapters``)."""
+    import pandas as pd
+
+    folder = Path(chapters or os.environ.get("GEOLOSS_CHAPTERS") or BookLayout.default().chapters)
+    layout = BookLayout(folder.parent.parent)
+    try:
+        names = chapter_names(layout, check=False)
+    except OSError:  # no _toc.yml above the folder: its notebooks, by name
+        names = sorted(p.stem for p in folder.glob("*.ipynb"))
+    rows = []
+    for name in names:
+        path = folder / f"{name}.ipynb"
+        if not path.is_file():
+            rows.append({"chapter": name, "profile": None, "verdicts": "", "status": "", "executed": False})
+            continue
+        nb = json.loads(path.read_text())
+        meta = nb.get("metadata", {}).get(_META_KEY, {})
+        if meta.get("reads_chapters") or _reads_chapters(layout.notebooks / f"{name}.ipynb"):
+            continue  # the results chapter itself
+        texts = []
+        for cell in nb.get("cells", []):
+            if cell.get("cell_type") != "code":
+                continue
+            for out in cell.get("outputs", []):
+                md = out.get("data", {}).get("text/markdown")
+                if md:
+                    texts.append("".join(md).strip())
+        text = " ".join(t for t in texts if t)
+        status = ", ".join(dict.fromkeys(m.group(1).lower() for m in _VERDICT_RE.finditer(text)))
+        rows.append({"chapter": name, "profile": meta.get("parameters", {}).get("profile"),
+                     "verdicts": text, "status": status, "executed": True})
+    return pd.DataFrame(rows)
+
+
+def chapter_names(layout: BookLayout | None = None, check: bool = True) -> list[str]:
+    """Notebook names in book order: the ``chapters/<name>`` entries of ``book/_toc.yml``
+    (``check``: each must have its notebook)."""
     layout = layout or BookLayout.default()
     toc = yaml.safe_load((layout.book / "_toc.yml").read_text())
     names: list[str] = []
@@ -209,7 +267,7 @@ def chapter_names(layout: BookLayout | None = None) -> list[str]:
 
     walk(toc)
     missing = [n for n in names if not (layout.notebooks / f"{n}.ipynb").is_file()]
-    if missing:
+    if missing and check:
         raise GeolossError(f"{layout.book / '_toc.yml'}: no notebook for {', '.join(missing)}")
     return names
 
@@ -304,7 +362,8 @@ def execute_notebooks(
         raise GeolossError(f"unknown chapter {unknown[0]!r} (--only); the chapters are {', '.join(chapters)}")
     names = names or chapters
     rows = []
-    env = profile_environment(profile, layout)
+    # the results chapter reads the executed chapters (:func:`chapter_verdicts`) from here
+    env = {**profile_environment(profile, layout), "GEOLOSS_CHAPTERS": str(layout.chapters)}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernels papermill starts inherit it
     try:
@@ -328,6 +387,10 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
         params = notebook_parameters(profile, name, layout)
         out = layout.chapters / f"{name}.ipynb"
         key = execution_key(name, params, layout)
+        if _reads_chapters(layout.notebooks / f"{name}.ipynb"):
+            # a chapter that reads the others' results is stale whenever one of them changed
+            others = [_stored_key(layout.chapters / f"{n}.ipynb") or "" for n in chapter_names(layout) if n != name]
+            key = hashlib.sha256("".join([key, *others]).encode()).hexdigest()[:16]
         if not force and out.is_file() and _stored_key(out) == key:
             rows.append({"notebook": name, "seconds": 0.0, "status": "up to date"})
             continue

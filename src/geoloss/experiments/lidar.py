@@ -28,8 +28,8 @@ __all__ = ["PHOTOREAL", "THESIS_PIPELINE", "Source", "THESIS_LIDAR", "sources", 
            "gap_verdict", "source_dataset", "source_table"]
 
 _VERSION = 1
-#: the thesis' result (line 533): LessMore trained on the mesh renders, tested on real images
-THESIS_LIDAR = {"median position (m)": 1.26, "median rotation (°)": 21.7, "line": 533}
+#: the thesis' result (line 539): LessMore trained on the mesh renders, tested on real images
+THESIS_LIDAR = {"median position (m)": 1.26, "median rotation (°)": 21.7, "line": 539}
 
 
 @dataclass(frozen=True)
