@@ -96,7 +96,7 @@ def refine(dataset: str | Path, frames: pd.DataFrame, options: RefineOptions | N
                  np.array([r.qw_hat, r.qx_hat, r.qy_hat, r.qz_hat])) for i, r in enumerate(frames.itertuples())]
         bar = tqdm(total=len(jobs), desc=f"refine ({options.method})", unit="query", disable=not progress)
         rows: list[dict] = []
-        if workers <= 1:
+        if workers <= 1 or len(jobs) < 8 * workers:  # a few queries: not worth two processes' start-up
             _init(refiner)
             for job in jobs:
                 rows += _refine_one(job)
