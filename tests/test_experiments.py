@@ -234,3 +234,20 @@ def test_feature_rich_verdict_judges_each_error(monkeypatch):
     assert "position +0 m" in text and "no significant difference" in text
     assert "**partly reproduced**" in text
     assert "cannot be made" in sfm.feature_rich_verdict({"UWA-lab (rich)": None}, [0], None)
+
+
+def test_claim_verdict_needs_every_interval_below_zero():
+    import pandas as pd
+
+    from geoloss.experiments import stats
+
+    def comparison(means, halves):
+        return pd.DataFrame({"metric": ["median_position_m", "median_rotation_deg"], "a": "6", "b": "0",
+                             "n_seeds": 3, "mean_difference": means, "ci95": halves, "p_value": 0.1, "a_wins": 2})
+
+    assert "**confirmed**" in stats.claim_verdict(comparison([-0.2, -1.0], [0.1, 0.5]), "6 beats 0")
+    assert "**refuted**" in stats.claim_verdict(comparison([-0.2, 1.0], [0.1, 0.5]), "6 beats 0")
+    assert "**inconclusive**" in stats.claim_verdict(comparison([-0.2, -0.1], [0.1, 0.5]), "6 beats 0")
+    # judged on rotation alone
+    assert "**confirmed**" in stats.claim_verdict(comparison([0.5, -1.0], [0.1, 0.5]), "r", metrics=["median_rotation_deg"])
+    assert "**inconclusive**" in stats.claim_verdict(comparison([-0.2, -1.0], [float("nan"), 0.5]), "x")

@@ -182,9 +182,9 @@ def gap_verdict(results: pd.DataFrame, reference: str, mesh: str) -> str:
             f"{rot['mean_difference']:+.2f}° from the photoreal network's ({ref['median_position_m']:.3f} m, "
             f"{ref['median_rotation_deg']:.2f}°; mean of the paired differences over {int(pos['n_seeds'])} "
             f"seeds ± {pos['ci95']:.3f} m and ± {rot['ci95']:.2f}°, 95 %): "
-            + ("the mesh renders cost accuracy on the real frames, as the thesis found."
-               if worse else "no gap that both intervals show — unlike the thesis, whose mesh-trained "
-               "localiser missed by metres."))
+            + ("the thesis' finding that training on the mesh renders costs accuracy on real images is "
+               "**confirmed**." if worse else "the thesis' finding that training on the mesh renders costs "
+               "accuracy on real images is **refuted** here: no gap that both intervals show."))
 
 
 def factor_table(results: pd.DataFrame, thesis: str, changes: dict[str, str]) -> pd.DataFrame:

@@ -44,6 +44,11 @@ _NAV_VERSION = 1
 #: the planner keeps this much (m) clear of the inflated obstacles: pure pursuit (0.3 m ahead) cuts
 #: a right-angled corner of the path by up to about this much
 PLAN_MARGIN = 0.1
+#: a regressed position within this of the truth is "the robot's position" in the verdicts of
+#: the thesis' path readings (a room is 3–4 m across)
+SPIN_AT_ROBOT_M = 0.5
+#: the share of consecutive regressed poses allowed to imply more than the Kobuki's speeds
+PLAUSIBLE_SHARE = 0.05
 
 
 def floor_maps(scene_name: str, seed: int = 0) -> dict[str, FloorMap]:
@@ -289,12 +294,17 @@ def _uniform_p(yaw_deg: np.ndarray, bins: int = 36) -> float:
 def spin_verdict(spin: pd.DataFrame) -> str:
     """The thesis' two readings of the rotations (lines 1209, 1211) checked on our rows."""
     ours = spin.xs("ours", level="source")
+    constant = ours.sigma_xz_aggstd.mean() <= max(v["sigma_xz_aggstd"] for v in thesis.THESIS_SPIN_STATS.values())
     lines = [f"Over the {len(ours)} rotations the regressed positions stay within a mean σ_xz "
              f"(eq. `aggstd`) of {ours.sigma_xz_aggstd.mean():.3f} m of their centroid "
-             f"(the thesis' 0.049–0.153 reconstruction units)"]
+             f"(the thesis' 0.049–0.153 reconstruction units): that the regressed position remained "
+             f"approximately constant is **{'confirmed' if constant else 'refuted'}**"]
     if "median_position_error_m" in ours:
-        lines[0] += (f", yet that centroid is {ours.median_position_error_m.median():.2f} m (median over "
-                     f"the frames and rotations) from where the robot stood — a tight cluster is not a correct one")
+        at_robot = ours.median_position_error_m.median() <= SPIN_AT_ROBOT_M
+        lines[0] += (f"; yet that centroid is {ours.median_position_error_m.median():.2f} m (median over "
+                     f"the frames and rotations) from where the robot stood, so that it is the robot's position is "
+                     f"**{'confirmed' if at_robot else 'refuted'}** (within {SPIN_AT_ROBOT_M} m) — a tight "
+                     "cluster is not a correct one")
         if "mean pose" in spin.index.get_level_values("source"):
             const = spin.xs("mean pose", level="source")
             lines.append(f"A network that returns the mean training pose for every frame scores σ_xz = "
@@ -351,12 +361,17 @@ def compound_table(regressed: dict[str, pd.DataFrame]) -> pd.DataFrame:
 
 def compound_verdict(table: pd.DataFrame) -> str:
     """The thesis' reading of the compound paths (line 1226) checked on ours."""
+    plausible = max(table.too_fast_share.mean(), table.too_quick_turn_share.mean()) <= PLAUSIBLE_SHARE
     text = (f"Between consecutive frames the regressed position moves {table.median_jump_m.median():.3f} m "
             f"(median) and faster than 0.7 m/s in {100 * table.too_fast_share.mean():.0f} % of the "
-            f"steps, faster than 180 °/s in yaw in {100 * table.too_quick_turn_share.mean():.0f} %")
+            f"steps, faster than 180 °/s in yaw in {100 * table.too_quick_turn_share.mean():.0f} %: that the "
+            f"regressed poses are consistent with the TurtleBot's maximum velocities is "
+            f"**{'confirmed' if plausible else 'refuted'}** (at most {100 * PLAUSIBLE_SHARE:.0f} % of the steps too fast)")
     if "median_position_error_m" in table:
+        correct = table.median_position_error_m.median() <= SPIN_AT_ROBOT_M
         text += (f"; the regressed poses lie a median {table.median_position_error_m.median():.2f} m and "
-                 f"{table.median_yaw_error_deg.median():.0f}° from the truth")
+                 f"{table.median_yaw_error_deg.median():.0f}° from the truth, so that the correct pose is "
+                 f"predicted on average is **{'confirmed' if correct else 'refuted'}** (within {SPIN_AT_ROBOT_M} m)")
     return text + "."
 
 

@@ -89,6 +89,26 @@ def verdict(comparison: pd.DataFrame, label: str = "ID {}") -> str:
     return "\n\n".join(sentences)
 
 
+def claim_verdict(comparison: pd.DataFrame, claim: str, metrics: Iterable[str] | None = None) -> str:
+    """A thesis claim that ``a`` has the lower errors of ``b`` (:func:`paired_comparison`),
+    judged on ``metrics`` (all of the comparison's by default): **confirmed** when every 95 %
+    interval of a − b lies below 0, **refuted** when one lies above 0 (``a`` is worse), else
+    **inconclusive**; a sentence naming the claim."""
+    rows = comparison if metrics is None else comparison[comparison["metric"].isin(list(metrics))]
+    lo = rows["mean_difference"] - rows["ci95"]
+    hi = rows["mean_difference"] + rows["ci95"]
+    if not np.isfinite(rows["ci95"]).all():
+        word = "inconclusive"
+        why = "fewer than two paired seeds"
+    elif (hi < 0).all():
+        word, why = "confirmed", "every interval of the difference lies below zero"
+    elif (lo > 0).any():
+        word, why = "refuted", "an interval lies above zero: the claimed better one is worse"
+    else:
+        word, why = "inconclusive", "an interval includes zero"
+    return f"The thesis' claim that {claim} is **{word}** here ({why}; {int(rows['n_seeds'].min())} seeds, 95 %)."
+
+
 def against_baselines(results: pd.DataFrame, baselines: pd.DataFrame, ids: Iterable[str],
                       key: str = "loss_id", metrics: Iterable[str] = METRICS) -> pd.DataFrame:
     """Each run group's seeds against each baseline (a fixed number per dataset): the mean of
