@@ -25,7 +25,7 @@ from geoloss.cache import cached_dir
 from geoloss.scenes import lidar, suite
 
 __all__ = ["PHOTOREAL", "THESIS_PIPELINE", "Source", "THESIS_LIDAR", "sources", "cloud_preview", "factor_table", "factor_verdict",
-           "gap_verdict", "source_dataset", "source_table"]
+           "gap_verdict", "source_dataset", "source_table", "structure_verdict"]
 
 _VERSION = 1
 #: the thesis' result (line 539): LessMore trained on the mesh renders, tested on real images
@@ -170,14 +170,24 @@ def source_table(results: pd.DataFrame, sets: dict[str, Path]) -> pd.DataFrame:
     return out
 
 
-def gap_verdict(results: pd.DataFrame, reference: str, mesh: str) -> str:
-    """The domain gap: the thesis' pipeline's network against the photoreal one, seed by seed."""
+def gap_verdict(results: pd.DataFrame, reference: str, mesh: str, mean_pose_m: float | None = None) -> str:
+    """The domain gap: the thesis' pipeline's network against the photoreal one, seed by seed.
+    ``mean_pose_m``: the mean training pose's median position error on the test split; a
+    photoreal network not below 90 % of it learned nothing, and its gap is no evidence."""
     from geoloss.experiments import stats
 
     comp = stats.paired_comparison(results, mesh, reference, key="source").set_index("metric")
     pos, rot = comp.loc["median_position_m"], comp.loc["median_rotation_deg"]
     ref = results[results["source"] == reference][["median_position_m", "median_rotation_deg"]].mean()
     worse = pos["mean_difference"] - pos["ci95"] > 0 and rot["mean_difference"] - rot["ci95"] > 0
+    learned = mean_pose_m is None or ref["median_position_m"] < 0.9 * mean_pose_m
+    if not learned:
+        return (f"The photoreal network's median position error ({ref['median_position_m']:.3f} m) is at the mean "
+                f"training pose's level ({mean_pose_m:.3f} m): at this profile the network learns nothing on this scene, "
+                f"so the difference of the mesh-trained one ({pos['mean_difference']:+.3f} m, {rot['mean_difference']:+.2f}°, "
+                f"± {pos['ci95']:.3f} m and ± {rot['ci95']:.2f}° over {int(pos['n_seeds'])} seeds) tests nothing: "
+                "for the network the thesis' finding is **inconclusive** here; the structure-based column below "
+                "is the evidence.")
     return (f"Trained on the mesh renders, the network's medians are {pos['mean_difference']:+.3f} m and "
             f"{rot['mean_difference']:+.2f}° from the photoreal network's ({ref['median_position_m']:.3f} m, "
             f"{ref['median_rotation_deg']:.2f}°; mean of the paired differences over {int(pos['n_seeds'])} "
@@ -185,6 +195,34 @@ def gap_verdict(results: pd.DataFrame, reference: str, mesh: str) -> str:
             + ("the thesis' finding that training on the mesh renders costs accuracy on real images is "
                "**confirmed**." if worse else "the thesis' finding that training on the mesh renders costs "
                "accuracy on real images is **refuted** here: no gap that both intervals show."))
+
+
+def structure_verdict(rows: pd.DataFrame, reference: str, thesis_pipeline: str) -> str:
+    """The structure-based localiser (the LessMore column) per source, in words: where it
+    localises (a finite median: most queries succeed), against the thesis' 1.26 m / 21.7°."""
+    found = rows[rows["method"] == "active_search"].set_index("scene")
+    if found.empty or reference not in found.index:
+        return ""
+
+    def says(label: str) -> str:
+        r = found.loc[label]
+        if not np.isfinite(r["median_position_m"]):
+            return f"{label}: fails on most queries"
+        return f"{label}: {r['median_position_m']:.3f} m / {r['median_rotation_deg']:.2f}°"
+
+    others = [s for s in found.index if s != reference]
+    ok = [s for s in others if np.isfinite(found.loc[s, "median_position_m"])]
+    ref = found.loc[reference]
+    text = (f"Mapped on the photoreal training frames the SIFT + PnP localiser places the test frames "
+            f"{ref['median_position_m']:.3f} m / {ref['median_rotation_deg']:.2f}° from the truth; mapped on the "
+            "other sets: " + "; ".join(says(s) for s in others) + ". ")
+    if thesis_pipeline in found.index:
+        mine = found.loc[thesis_pipeline, "median_position_m"]
+        broken = not np.isfinite(mine) or mine > 10 * ref["median_position_m"]
+        text += ("The thesis' finding that a localiser trained on the mesh renders fails on real images is "
+                 f"**{'confirmed' if broken else 'refuted'}** for this localiser")
+        text += (f"; the sets it works on: {', '.join(ok)}." if ok else "; it works on none of the mesh sets.")
+    return text
 
 
 def factor_table(results: pd.DataFrame, thesis: str, changes: dict[str, str]) -> pd.DataFrame:
