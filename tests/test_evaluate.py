@@ -177,13 +177,40 @@ def test_latency():
     assert out["frames_per_s"] == pytest.approx(1000 / out["ms_per_frame_median"])
 
 
+_PEAK_SCRIPT = """
+import json, torch
+from torch import nn
+from geoloss import evaluate as ev
+
+class Big(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc = nn.Linear(8, 8)
+
+    def forward(self, x):
+        tmp = torch.ones(16 * 2**20)
+        return self.fc(x) + tmp[:1]
+
+big = ev.peak_memory(Big(), (1, 8), n_runs=2)
+small = ev.peak_memory(nn.Linear(8, 8), (1, 8), n_runs=2)
+print(json.dumps({"big": big, "small": small}))
+"""
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self")
 def test_peak_memory_sees_the_temporary():
-    model = Big()
-    out = ev.peak_memory(model, (1, 8), n_runs=2)
-    assert out["param_bytes"] == (64 + 8) * 4
-    assert out["method"].startswith("VmHWM")
-    assert 48 * 2**20 <= out["peak_bytes"] < 512 * 2**20
-    assert out["peak_warm_bytes"] >= 48 * 2**20  # freed and newly touched again
-    small = ev.peak_memory(nn.Linear(8, 8), (1, 8), n_runs=2)
+    """Measured in a fresh process, as the docstring advises: after the suite's other tests the
+    pytest process may hold freed, still-resident heap that the 64 MiB temporary reuses, and then
+    nothing new is touched (a CI run saw a 64 kB rise)."""
+    import json
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", _PEAK_SCRIPT], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-500:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    big, small = out["big"], out["small"]
+    assert big["param_bytes"] == (64 + 8) * 4
+    assert big["method"].startswith("VmHWM")
+    assert 48 * 2**20 <= big["peak_bytes"] < 512 * 2**20
+    assert big["peak_warm_bytes"] >= 48 * 2**20  # freed and newly touched again
     assert small["peak_bytes"] < 8 * 2**20

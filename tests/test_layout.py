@@ -29,7 +29,7 @@ STAGES: dict[str, int] = {
     "geoloss.photogrammetry": 4,
     "geoloss.losses": 5,
     "geoloss.train": 6, "geoloss.features": 6,
-    "geoloss.evaluate": 7, "geoloss.baselines": 7, "geoloss.regimes": 7,
+    "geoloss.evaluate": 7, "geoloss.baselines": 7, "geoloss.regimes": 7, "geoloss.refinement": 7,
     "geoloss.navigation": 8,
     "geoloss.experiments": 9,
     "geoloss.viz": 10, "geoloss.tables": 10,

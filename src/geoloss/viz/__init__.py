@@ -1,8 +1,9 @@
 """Every plot the book shows. The notebooks call these; they do not draw by hand.
 
-Sections: training results (cumulative error histograms, grids), the loss' geometry (chapter
-2.1); scenes and photogrammetry plots follow below them; the navigation chapters' plots are in
-:mod:`geoloss.viz.navigation`, re-exported here.
+Sections: training results (cumulative error histograms, grids); scenes and photogrammetry
+plots follow below them; the navigation chapters' plots are in :mod:`geoloss.viz.navigation`, the rendered models' (0.1's scan and mesh, 4.1's refinement) in
+:mod:`geoloss.viz.renders`, the loss' geometry (chapters 2.0, 2.1) in :mod:`geoloss.viz.losses`,
+all re-exported here.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from geoloss import evaluate, geometry, photogrammetry
 from geoloss.errors import GeolossError
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes import build_scene, floor_plan
+from geoloss.viz.losses import plot_loss_balance, plot_loss_geometry, plot_loss_pull
 from geoloss.viz.navigation import (
     animate_episode,
     plot_amcl_traces,
@@ -27,6 +29,7 @@ from geoloss.viz.navigation import (
     plot_line_paths,
     plot_spin_paths,
 )
+from geoloss.viz.renders import plot_cloud_and_mesh, plot_refinement_tradeoff
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -163,36 +166,6 @@ def plot_learning_curves(logs: Mapping[str, pd.DataFrame], ax: Axes | None = Non
     return ax
 
 
-def plot_refinement_tradeoff(curves: pd.DataFrame, goal_factor: float | None = 5.0,
-                             goal_seconds: float | None = 1.0):
-    """Chapter 4.1's speed / accuracy curves (:func:`geoloss.experiments.refinement.round_curves`):
-    median position (m) and rotation (°) error against the mean seconds a query, one line per
-    refinement, a marker per round (round 0: the network's estimate). Log scales; the goal (the
-    network's median / ``goal_factor`` at ≤ ``goal_seconds``) shaded."""
-    import matplotlib.pyplot as plt
-    import seaborn as sns
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    labels = list(dict.fromkeys(curves["refinement"]))
-    palette = dict(zip(labels, sns.color_palette(n_colors=max(len(labels), 1)), strict=False))
-    for ax, column in zip(axes, ("median position (m)", "median rotation (°)"), strict=True):
-        for label in labels:
-            g = curves[curves["refinement"] == label].sort_values("round")
-            ax.plot(g["seconds / query"], g[column], marker="o", markersize=3.5, color=palette[label], label=label)
-        start = curves.loc[curves["round"] == 0, column].median()
-        if goal_factor and goal_seconds and np.isfinite(start):
-            floor = min(float(curves[column].min()), start / goal_factor) / 3
-            ax.fill_between([0, goal_seconds], floor, start / goal_factor, color="0.85", zorder=0,
-                            label=f"goal: ≤ 1/{goal_factor:g} of the network, ≤ {goal_seconds:g} s")
-        ax.set_yscale("log")
-        ax.set_xlabel("seconds a query (one core)")
-        ax.set_ylabel(column)
-        ax.set_xlim(left=0)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
 def plot_uncertainty(frames: pd.DataFrame, title: str | None = None):
     """Bayesian PoseNet's MC-dropout uncertainty against its error, one point per test frame:
     position (trace of the samples' covariance, m², against the error in m) and rotation
@@ -235,168 +208,6 @@ def plot_grid_cells(summary, metrics=("median_position_m", "median_rotation_deg"
         ax.grid(axis="x", alpha=0.3)
     axes[0, 0].set_yticks(y, summary[label])
     axes[0, 0].invert_yaxis()
-    fig.tight_layout()
-    return fig
-
-
-# --- loss geometry (chapter 2.1) ------------------------------------------------------------------
-
-
-def plot_loss_geometry(ax=None, p=(0.0, 0.0), view_deg: float = 60.0, p_hat=(1.6, 1.4),
-                       view_hat_deg: float = 45.0):
-    """The thesis' ``fig:geolossdiag`` as a top view (x–z plane): ground-truth camera centre
-    ``p`` and viewing direction, prediction ``p̂_3`` and its direction, ``d = p̂_3 − p``, the
-    angle θ between ``d`` and the viewing direction and α between the two viewing directions."""
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Arc
-
-    ax = ax or plt.subplots(figsize=(5, 4.5))[1]
-    p, p_hat = np.asarray(p, float), np.asarray(p_hat, float)
-    v = np.array([np.cos(np.radians(view_deg)), np.sin(np.radians(view_deg))])
-    v_hat = np.array([np.cos(np.radians(view_hat_deg)), np.sin(np.radians(view_hat_deg))])
-    d = p_hat - p
-    theta = np.degrees(np.arccos(np.clip(d @ v / np.linalg.norm(d), -1, 1)))
-    arrow = {"head_width": 0.06, "length_includes_head": True}
-    ax.arrow(*p, *(1.2 * v), color="tab:blue", **arrow)
-    ax.arrow(*p_hat, *(1.0 * v_hat), color="tab:orange", **arrow)
-    ax.arrow(*p, *d, color="tab:red", linestyle="--", **arrow)
-    ax.plot(*p, "o", color="tab:blue", ms=8)
-    ax.plot(*p_hat, "o", color="tab:orange", ms=8)
-    ax.annotate("p (ground truth)", p, xytext=(-10, -18), textcoords="offset points", ha="center")
-    ax.annotate("p̂₃ (prediction)", p_hat, xytext=(10, -14), textcoords="offset points")
-    ax.annotate("d = p̂₃ − p", p + 0.5 * d, xytext=(8, -12), textcoords="offset points",
-                color="tab:red")
-    ax.annotate("viewing direction\nv = R(q) e_z", p + 1.2 * v, xytext=(-60, 4),
-                textcoords="offset points", color="tab:blue")
-    ax.annotate("v̂₃ = R(q̂₃) e_z", p_hat + v_hat, xytext=(4, 4), textcoords="offset points",
-                color="tab:orange")
-    d_deg = np.degrees(np.arctan2(d[1], d[0]))
-    ax.add_patch(Arc(p, 0.8, 0.8, theta1=min(d_deg, view_deg), theta2=max(d_deg, view_deg),
-                     color="k"))
-    mid = np.radians((d_deg + view_deg) / 2)
-    ax.text(*(p + 0.5 * np.array([np.cos(mid), np.sin(mid)])), f"θ = {theta:.0f}°")
-    ax.add_patch(Arc(p_hat, 0.7, 0.7, theta1=min(view_deg, view_hat_deg),
-                     theta2=max(view_deg, view_hat_deg), color="tab:gray"))
-    tip = p_hat + 0.8 * v  # v moved to p̂₃, to show α
-    ax.plot([p_hat[0], tip[0]], [p_hat[1], tip[1]], ":", color="tab:blue")
-    ax.text(*(p_hat + 0.45 * np.array([np.cos(np.radians(52)), np.sin(np.radians(52))])),
-            f"α = {abs(view_deg - view_hat_deg):.0f}°", color="tab:gray")
-    ax.set_aspect("equal")
-    ax.set_xlim(-0.6, 3.2)
-    ax.set_ylim(-0.5, 2.8)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("z (m)")
-    ax.set_title("The geometric loss' terms (top view)")
-    return ax
-
-
-def plot_loss_pull(loss_ids=("0", "2", "3", "6"), theta: str = "view", extent: float = 1.0,
-                   n: int = 21, view_deg: float = 90.0, **loss_options):
-    """How each loss pulls a position prediction: ``−∂L/∂p̂_3`` (arrows) and ``L`` (shading)
-    over predictions ``p̂_3`` in the x–z plane around the ground truth at the origin, the camera
-    looking along ``view_deg`` (degrees from +x in the x–z plane); rotation predictions exact.
-
-    One sample (the two reductions agree); all three regressors predict the same ``p̂``.
-    ``loss_options`` go to every loss but ID 0's θ (e.g. ``gamma=(γ_θ, γ_d)`` of IDs 5 and 6,
-    ``omega`` of the default terms).
-    """
-    import inspect
-
-    import matplotlib.pyplot as plt
-    import torch
-
-    from geoloss import losses
-
-    xs = np.linspace(-extent, extent, n)
-    X, Z = np.meshgrid(xs, xs)
-    p_hat = torch.tensor(np.c_[X.ravel(), np.zeros(X.size), Z.ravel()], requires_grad=True)
-    p = torch.zeros_like(p_hat)
-    yaw = np.radians(90.0 - view_deg)  # our yaw: 0 looks along +z, +90° along +x
-    q = torch.tensor([[np.cos(yaw / 2), 0.0, np.sin(yaw / 2), 0.0]]).double().expand(X.size, 4)
-    fig, axes = plt.subplots(1, len(loss_ids), figsize=(3.6 * len(loss_ids), 3.6),
-                             sharey=True, squeeze=False)
-    for ax, loss_id in zip(axes[0], loss_ids, strict=True):
-        opts = {"theta": theta} if loss_id != "0" else {}
-        accepted = inspect.signature(losses._FUNCTIONS[loss_id]).parameters
-        opts.update({k: v for k, v in loss_options.items() if k in accepted})
-        loss = losses.get(loss_id, reduction="mean", **opts)
-        value = np.empty(X.size)
-        grad = np.empty((X.size, 3))
-        for k in range(X.size):  # per prediction: the loss is a mean, we want each sample's own
-            ph = p_hat[k:k + 1].detach().clone().requires_grad_(True)
-            total, _ = loss([ph] * 3, [q[k:k + 1].clone()] * 3, p[k:k + 1], q[k:k + 1])
-            (g,) = torch.autograd.grad(total, ph)
-            value[k], grad[k] = total.item(), g[0].numpy()
-        ax.contourf(X, Z, value.reshape(X.shape), levels=14, cmap="viridis")
-        ax.quiver(X, Z, -grad[:, 0].reshape(X.shape), -grad[:, 2].reshape(X.shape),
-                  color="white", scale=None, width=0.006)
-        v = np.array([np.cos(np.radians(view_deg)), np.sin(np.radians(view_deg))])
-        ax.arrow(0, 0, *(0.6 * extent * v), color="tab:red", head_width=0.05 * extent,
-                 length_includes_head=True)
-        ax.plot(0, 0, "o", color="tab:red")
-        ax.set_title(f"ID {loss_id}: {losses.IDS[loss_id].description}", fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_aspect("equal")
-    axes[0, 0].set_ylabel("z (m)")
-    fig.suptitle(f"−∂L/∂p̂₃ around the ground truth (red: viewing direction; θ reading: {theta})",
-                 fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-def plot_loss_balance(position_error_m: float = 0.3, rotation_error_deg: float = 7.0,
-                      betas=(1.0, 10.0, 100.0, 150.0, 250.0, 500.0, 1000.0), omega: float = 1.0):
-    """PoseNet's trade-off (ID 0's final regressor): the position term ``ω‖p̂ − p‖`` against the
-    rotation term ``β‖q̂ − q‖`` for a prediction ``position_error_m`` and ``rotation_error_deg``
-    off, over ``betas`` (unit quaternions φ apart: ``‖q̂ − q‖ = 2 sin(φ/4)``). Where the bars
-    cross, a step that halves either error lowers the loss as much."""
-    import matplotlib.pyplot as plt
-
-    betas = np.asarray(betas, float)
-    position = np.full_like(betas, omega * position_error_m)
-    rotation = betas * 2 * np.sin(np.radians(rotation_error_deg) / 4)
-    fig, ax = plt.subplots(figsize=(6, 3.4))
-    x = np.arange(len(betas))
-    ax.bar(x - 0.2, position, 0.4, label=f"ω‖p̂ − p‖ ({position_error_m:g} m, ω = {omega:g})")
-    ax.bar(x + 0.2, rotation, 0.4, label=f"β‖q̂ − q‖ ({rotation_error_deg:g}°)")
-    ax.set_xticks(x, [f"{b:g}" for b in betas])
-    ax.set_yscale("log")
-    ax.set_xlabel("β")
-    ax.set_ylabel("term of the loss")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def plot_cloud_and_mesh(cloud, mesh, eye, target, size: tuple[int, int] = (480, 360), fx: float = 220.0):
-    """``fig:pointcloudmesh``: the coloured scan (each point a pixel, nearest in front) beside
-    its Poisson mesh (vertex colours), both seen by one pinhole camera at ``eye`` looking at
-    ``target`` (m); ``cloud``: a :class:`~geoloss.scenes.lidar.Scan`, ``mesh``: a
-    :class:`~geoloss.scenes.lidar.Mesh`."""
-    import matplotlib.pyplot as plt
-
-    from geoloss.scenes.cameras import Camera
-    from geoloss.scenes.lidar import SurfaceRenderer
-
-    w, h = size
-    cam = Camera("overview", w, h, fx=fx, fy=fx, cx=(w - 1) / 2, cy=(h - 1) / 2)
-    q = geometry.look_at(np.asarray(eye, float), np.asarray(target, float))
-    Xc = (cloud.points - np.asarray(eye, float)) @ quat_to_matrix(q)
-    front = Xc[:, 2] > 0.05
-    Xc, colours = Xc[front], cloud.colours[front]
-    col = np.rint(cam.fx * Xc[:, 0] / Xc[:, 2] + cam.cx).astype(int)
-    row = np.rint(cam.fy * Xc[:, 1] / Xc[:, 2] + cam.cy).astype(int)
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    order = np.argsort(-Xc[inside, 2])  # far first: the nearest point of a pixel is written last
-    splat = np.full((h, w, 3), 255, np.uint8)
-    splat[row[inside][order], col[inside][order]] = colours[inside][order]
-    surface, _ = SurfaceRenderer(mesh.vertices, mesh.triangles, cam, colours=mesh.colours).render(eye, q)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, image, title in zip(axes, (splat, surface), (f"scan: {len(cloud.points):,} points shown",
-                                                         f"Poisson mesh: {len(mesh.triangles):,} triangles"), strict=True):
-        ax.imshow(image)
-        ax.set_title(title, fontsize=10)
-        ax.axis("off")
     fig.tight_layout()
     return fig
 
