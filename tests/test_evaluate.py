@@ -156,18 +156,6 @@ def test_predict_table():
 # --- latency and memory ---------------------------------------------------------------------------
 
 
-class Big(nn.Module):
-    """A forward pass that touches a 64 MiB temporary."""
-
-    def __init__(self):
-        super().__init__()
-        self.fc = nn.Linear(8, 8)
-
-    def forward(self, x):
-        tmp = torch.ones(16 * 2**20)
-        return self.fc(x) + tmp[:1]
-
-
 def test_latency():
     model = nn.Sequential(nn.Linear(8, 8), nn.Dropout(0.5)).train()
     out = ev.latency(model, (2, 8), n_warmup=1, n_runs=5)
