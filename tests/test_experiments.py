@@ -251,3 +251,15 @@ def test_claim_verdict_needs_every_interval_below_zero():
     # judged on rotation alone
     assert "**confirmed**" in stats.claim_verdict(comparison([0.5, -1.0], [0.1, 0.5]), "r", metrics=["median_rotation_deg"])
     assert "**inconclusive**" in stats.claim_verdict(comparison([-0.2, -1.0], [float("nan"), 0.5]), "x")
+
+
+def test_split_difficulty_retrieves_only_on_the_named_datasets():
+    # the book profile names the scenes whose retrieval it computes: a suite key
+    # "synthetic/<name>" matches by its name, a real dataset by its whole key
+    from geoloss.experiments.data import _wanted
+
+    assert _wanted(True, "synthetic/chess") and not _wanted(False, "synthetic/chess")
+    assert _wanted(["chess"], "synthetic/chess")
+    assert _wanted(["7scenes/chess"], "7scenes/chess")
+    assert not _wanted(["chess"], "synthetic/fire")
+    assert not _wanted([], "synthetic/chess")

@@ -4,33 +4,36 @@
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
   results: {}      # reads the executed chapters: executed last
-  datasets: {}
+  # the book's hour (issues 11, 13): retrieval only on the scenes later chapters train on at this
+  # profile (2.3's, the lab of 3.x, the West Wing of 0.4), whose features are extracted anyway
+  datasets:
+    difficulty_retrieval: [kingscollege, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich, westwing]
   2.1-loss-formulations:
     frame_scale: 0.25    # Chess: 1000 training / 500 test / 500 novel-path frames (the suite's book scale is 1/20)
     seeds: [0, 1, 2]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
     theta_ids: ["6"]
-    reduction_ids: ["0", "6"]
+    reduction_ids: ["6"]   # the proposed loss (paper: ID 0 too); the book's hour
     iterations: 600      # the CPU regime (spatial head, cosine decay): benchmarks/localise.py's learning curve
     lr: 0.001
   2.2-hyperparameters:
     frame_scale: 0.25
     seeds: [0, 1, 2]
-    scales: [0.5, 2.0]
+    scales: []           # the book's hour: the thesis' rotation-factor axis alone (2.1's runs); paper: [0.5, 2.0]
     iterations: 600
     lr: 0.001
   2.3-benchmark:
-    # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1): University whole (the claim),
-    # Cambridge's King's College (a cumhists scene) and Shop Facade (Old Hospital and St Mary's,
-    # where nothing is learned at this scale, cost 12 runs: at paper only, with Average¹),
-    # 7Scenes' Chess at 2.1's scale (its ID 0 and ID 6 runs are 2.1's);
-    # 10 scenes × 2 losses × 3 seeds; Geometric and Bayesian PoseNet on Chess (LSTM PoseNet, 4×
+    # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1; the whole book ≤ 1 h): the six
+    # scenes of tab:cumhists — University's Meeting, Kitchen, Conference and Coffee Room (the
+    # claim's group), Cambridge's King's College and 7Scenes' Chess at 2.1's scale (its ID 0 and
+    # ID 6 runs are 2.1's); Office, Shop Facade and the rest at paper only (with Average¹);
+    # 6 scenes × 2 losses × 3 seeds; Geometric and Bayesian PoseNet on Chess (LSTM PoseNet, 4×
     # a PoseNet run: at paper only; its cost row is measured all the same)
-    scenes: [chess, kingscollege, shopfacade, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
+    scenes: [chess, kingscollege, uni_meeting, uni_kitchen, uni_conference, uni_coffee]
     frame_scales: {chess: 0.25}
     other_methods: [geometric, bayesian]
     other_scenes: [chess]
-    max_queries: 50
+    max_queries: 30
     seeds: [0, 1, 2]
     iterations: 600
     lr: 0.001
@@ -55,13 +58,16 @@ notebooks:
     photo_px: 480
     depth: 8
     variants: ["photoreal (the true scene)", "Poisson mesh, scan colours", "Poisson mesh, sparse scan", "Poisson mesh, photo colours", "true surface, scan colours"]
+    # the book's hour: the network on the gap's two sets; the localiser maps every variant;
+    # paper trains the network on every one
+    network_variants: ["photoreal (the true scene)", "Poisson mesh, scan colours"]
     seeds: [0, 1, 2]
     iterations: 600
     lr: 0.001
     max_queries: 50
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [50, 100, 200], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50, 100], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
   0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600, lr: 0.001}

@@ -48,7 +48,7 @@ def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0
             for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}
 
 
-def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
+def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool | Iterable[str] = True,
                      progress: bool = True) -> pd.DataFrame:
     """How hard each dataset's test split is, before any network is trained: per dataset and
     test split (``test``, and ``novel`` where there is one) the frames, the **pose oracle** (the
@@ -57,7 +57,9 @@ def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
     ``retrieval``, nearest-image **retrieval** by the frozen EfficientNet-Lite0's pooled
     features (median position m / rotation °). The features are read from (or written to) the
     cache the spatial head trains on — the book's regime —, so the chapters that train on these
-    datasets extract nothing again."""
+    datasets extract nothing again. ``retrieval`` may name the datasets to retrieve on (a key of
+    ``folders`` or the part after its ``/``: ``"chess"`` for ``"synthetic/chess"``); the others'
+    retrieval columns are NaN (extracting every frame's features costs minutes)."""
     from tqdm.auto import tqdm
 
     rows = []
@@ -70,12 +72,19 @@ def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool = True,
             row = {"dataset": name, "split": split, "train frames": int((table["split"] == "train").sum()),
                    "test frames": int((table["split"] == split).sum()),
                    "oracle m": oracle["median_position_m"], "oracle °": oracle["median_rotation_deg"]}
-            if retrieval:
+            if _wanted(retrieval, name):
                 found = evaluate.summary(baselines.descriptor_retrieval(table, split, head="spatial"))
                 row.update({"retrieval m": found["median_position_m"],
                             "retrieval °": found["median_rotation_deg"]})
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _wanted(retrieval: bool | Iterable[str], name: str) -> bool:
+    if isinstance(retrieval, bool):
+        return retrieval
+    names = {str(n) for n in retrieval}
+    return name in names or name.split("/", 1)[-1] in names
 
 
 def has_split(dataset: str | Path, split: str) -> bool:
