@@ -55,6 +55,10 @@ def test_hyperparameter_grid_reuses_the_ids_of_the_rotation_factor():
     assert ex.loss_run(base, "6", 0, gamma=(2.0, 1.0)) in runs
     assert len(runs) == 3 + 2 + 1 + 2
     assert all(r.head == "spatial" and r.iterations == 600 and r.dataset == "scene" for r in runs)
+    # ω and β scaled apart from γ (the book profile scales γ alone); ID 0 itself stays
+    alone = ex.hyperparameter_grid(base, [0], scales=(0.5, 2.0), default_scales=())
+    assert len(alone) == 3 + 4 + 1 and ex.loss_run(base, "0", 0) in alone
+    assert not any(r.loss_id == "0" and r.loss_options for r in alone)
 
 
 def test_a_run_config_is_its_own_description():

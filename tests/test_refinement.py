@@ -173,3 +173,18 @@ def test_chapter_refinement_is_cached_and_tabulated(chess, tmp_path, monkeypatch
     monkeypatch.setattr(Refiner, "rounds", boom)
     again = rf.refine(folder, frames, options, workers=1, progress=False)
     pd.testing.assert_frame_equal(again, rounds)
+
+
+def test_render_is_the_view_a_query_is_scored_against(chess):
+    # the public render: the query's own pose gives its view (NCC near 1, the sensor's noise and
+    # exposure apart), a pose 0.5 m and 20° off a different one; its width is the one asked for
+    scene, camera, queries = chess
+    image, p, q = queries[0]
+    refiner = Refiner(scene, camera, RefineOptions())
+    grey = image.astype(np.float32).mean(axis=2)
+    at_truth = refiner.render(p, q, camera.width)
+    assert at_truth.shape == image.shape and at_truth.dtype == np.uint8
+    off = refiner.render(*_offset(p, q, 0.5, 20, seed=0), camera.width)
+    assert ncc(grey, at_truth.astype(np.float32).mean(axis=2)) > 0.9
+    assert ncc(grey, off.astype(np.float32).mean(axis=2)) < 0.7
+    assert refiner.render(p, q, 160).shape[1] == 160

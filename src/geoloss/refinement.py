@@ -172,6 +172,12 @@ class Refiner:
 
     # --- rendering and scoring ------------------------------------------------------------------
 
+    def render(self, p: np.ndarray, q: np.ndarray, width: int | None = None) -> np.ndarray:
+        """The model's view from pose ``(p, q)`` (camera-to-world, the project's convention) as an
+        RGB image ``width`` px wide (default: the matching width), H×W×3 uint8."""
+        renderer = self._renderer(int(width or self.options.width))
+        return renderer.render(np.asarray(p, float), np.asarray(q, float)).rgb
+
     def _renderer(self, width: int):
         if width not in self._renderers:
             from geoloss.scenes.render import Renderer, RenderOptions

@@ -235,14 +235,14 @@ def views(refiner: Refiner, frames: pd.DataFrame, refined: pd.DataFrame, queries
 
     last = final_round(refined).set_index("query")
     images, titles = [], []
-    renderer = refiner._renderer(width)
     for i in queries:
         f = frames.iloc[int(i)]
+        estimate = refiner.render(f[_HAT[:3]].to_numpy(float), f[_HAT[3:]].to_numpy(float), width)
         with Image.open(f["image"]) as im:
-            images.append(np.asarray(im.convert("RGB").resize((renderer.camera.width, renderer.camera.height))))
-        images.append(renderer.render(f[_HAT[:3]].to_numpy(float), f[_HAT[3:]].to_numpy(float)).rgb)
+            images.append(np.asarray(im.convert("RGB").resize(estimate.shape[1::-1])))
+        images.append(estimate)
         r = last.loc[int(i)]
-        images.append(renderer.render(r[_POSE[:3]].to_numpy(float), r[_POSE[3:]].to_numpy(float)).rgb)
+        images.append(refiner.render(r[_POSE[:3]].to_numpy(float), r[_POSE[3:]].to_numpy(float), width))
         titles += [f"query {i}", f"network: {f['position_error_m']:.2f} m, {f['rotation_error_deg']:.1f}°",
                    f"refined: {r['position_error_m']:.3f} m, {r['rotation_error_deg']:.2f}°"]
     return images, titles

@@ -170,14 +170,18 @@ def grid_summary(cells: pd.DataFrame) -> str:
 
 def hyperparameter_grid(base: RunConfig, seeds: Iterable[int],
                         factors: Iterable[float] = (1.2, 1.5, 1.8),
-                        scales: Iterable[float] = (0.5, 2.0)) -> list[RunConfig]:
+                        scales: Iterable[float] = (0.5, 2.0),
+                        default_scales: Iterable[float] | None = None) -> list[RunConfig]:
     """Experiment 2.2's grid around the proposed loss, one axis at a time (× every seed):
 
     * the rotation factor of ID 6 (1.2, 1.5, 1.8 = IDs 7, 6, 8);
     * the geometric weights γ = (γ_θ, γ_d) of ‖d‖²(1 − cos θ) and ‖d‖, each scaled by ``scales``;
-    * PoseNet's default (ID 0) with its position weights ω and rotation weights β scaled.
+    * PoseNet's default (ID 0) with its position weights ω and rotation weights β scaled by
+      ``default_scales`` (None: ``scales``).
     """
     ids = {1.2: "7", 1.5: "6", 1.8: "8"}
+    scales = list(scales)
+    default_scales = scales if default_scales is None else list(default_scales)
     runs = []
     for seed in seeds:
         for f in factors:
@@ -187,7 +191,7 @@ def hyperparameter_grid(base: RunConfig, seeds: Iterable[int],
             runs.append(loss_run(base, "6", seed, gamma=(k, 1.0)))
             runs.append(loss_run(base, "6", seed, gamma=(1.0, k)))
         runs.append(loss_run(base, "0", seed))
-        for k in scales:
+        for k in default_scales:
             runs.append(loss_run(base, "0", seed, omega=tuple(k * w for w in OMEGA)))
             runs.append(loss_run(base, "0", seed, beta=tuple(k * b for b in BETA)))
     return runs
