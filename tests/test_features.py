@@ -244,7 +244,8 @@ def test_cli_trains_the_book_regime_and_its_choices_match_the_registry(scene, ca
 @pytest.mark.slow
 def test_cli_train_resume_evaluate(scene, cache, tmp_path, geoloss, monkeypatch, capsys):
     assert geoloss(train_args(scene, tmp_path / "full", "--lr", "1e-3")) == 0
-    assert "checkpoint.pt (loss 6, heads, efficientnet-lite0, 6 iterations" in capsys.readouterr().out
+    assert "checkpoint.pt (loss 6, cpu-shared: heads, efficientnet-lite0, shared head, 6 iterations" in \
+        capsys.readouterr().out
     full = tr.load_checkpoint(tmp_path / "full" / "checkpoint.pt")
     assert full["step"] == 6
 

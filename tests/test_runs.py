@@ -116,8 +116,9 @@ def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, mon
     assert (cost["inference ms/frame (batch 1)"] > 0).all() and (cost["model MB"] > 1).all()
     assert cost.loc["posenet", "training s (mean)"] == pytest.approx(runs_["train_seconds"][0])
     # the CLI: the same grid (cached now), printed per scene and method; --csv keeps the runs
+    # (the cpu preset, PoseNet's β, each of its other fields overridden by a flag)
     code = cli.main(["benchmark", base.dataset, "--methods", "posenet", "geometric", "--seeds", "0",
-                     "--iterations", "3", "--batch-size", "4", "--head", "posenet",
+                     "--preset", "cpu", "--iterations", "3", "--batch-size", "4", "--head", "posenet",
                      "--no-start-at-mean", "--lr", "1e-4", "--lr-schedule", "constant",
                      "--weight-decay", "0", "--short-side", "40", "--crop", "32", "--quiet",
                      "--csv", str(tmp_path / "runs.csv")])

@@ -14,14 +14,14 @@ notebooks:
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
     theta_ids: ["6"]
     reduction_ids: ["6"]   # the proposed loss (paper: ID 0 too); the book's hour
-    iterations: 600      # the CPU regime (spatial head, cosine decay): benchmarks/localise.py's learning curve
-    lr: 0.001
+    iterations: 600      # the training preset cpu-shared (every chapter's default); 2.2 draws the learning curve
   2.2-hyperparameters:
     frame_scale: 0.25
     seeds: [0, 1, 2]
     scales: []           # the book's hour: the thesis' rotation-factor axis alone (2.1's runs); paper: [0.5, 2.0]
+    beta_scales: [1.0, 0.1, 0.01, 0.003, 0.001, 0.0003]   # 3.5 decades; 1 and 0.003 are 2.1's runs
+    curve_budgets: [150, 300, 1200]
     iterations: 600
-    lr: 0.001
   2.3-benchmark:
     # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1; the whole book ≤ 1 h): the six
     # scenes of tab:cumhists — University's Meeting, Kitchen, Conference and Coffee Room (the
@@ -36,7 +36,6 @@ notebooks:
     max_queries: 30
     seeds: [0, 1, 2]
     iterations: 600
-    lr: 0.001
     cost_batch: 32
     cost_batches: [1, 32]
     cost_runs: 3
@@ -44,7 +43,6 @@ notebooks:
   4.1-refinement:
     frame_scale: 0.25
     iterations: 600
-    lr: 0.001
     max_queries: 100
     sweep_queries: 30
     sweep_candidates: [8, 16, 32, 64]
@@ -63,13 +61,12 @@ notebooks:
     network_variants: ["photoreal (the true scene)", "Poisson mesh, scan colours"]
     seeds: [0, 1, 2]
     iterations: 600
-    lr: 0.001
     max_queries: 50
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50, 100], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
-  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600, lr: 0.001}
-  3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600, lr: 0.001}
-  3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600, lr: 0.001}
+  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600}
+  3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600}
+  3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600}

@@ -6,41 +6,25 @@ notebooks:
   results: {}      # reads the executed chapters: executed last
   datasets: {}
   2.1-loss-formulations:
-    regime: finetune       # end to end, as the thesis (needs a GPU to finish in hours)
+    training: thesis       # GoogLeNet PoseNet fine-tuned end to end, Adam 1e-4 (a GPU job; ImageNet weights: $GEOLOSS_GOOGLENET_WEIGHTS)
     scene: 7scenes/chess   # a dataset folder under the data root (geoloss datasets fetch 7scenes chess)
     seeds: [0, 1, 2, 3, 4]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
     theta_ids: ["6", "9"]
     reduction_ids: ["0", "6"]
     iterations: 30000
-    lr: 0.0001
-    backbone: googlenet    # the thesis' PoseNet (ImageNet weights: $GEOLOSS_GOOGLENET_WEIGHTS)
-    head: posenet
-    lr_schedule: constant
-    weight_decay: 0.0
-    start_at_mean: false
   2.2-hyperparameters:
-    regime: finetune
+    training: thesis
     scene: 7scenes/chess
     seeds: [0, 1, 2, 3, 4]
     scales: [0.5, 2.0]
+    beta_scales: [2.0, 1.0, 0.5, 0.1]
+    curve_budgets: [10000, 20000, 60000]
     iterations: 30000
-    lr: 0.0001
-    backbone: googlenet    # the thesis' PoseNet (ImageNet weights: $GEOLOSS_GOOGLENET_WEIGHTS)
-    head: posenet
-    lr_schedule: constant
-    weight_decay: 0.0
-    start_at_mean: false
   4.1-refinement:
     # the suite's Chess (refinement renders the scene's model: a real 7Scenes scene has none)
-    regime: finetune
+    training: thesis
     iterations: 30000
-    lr: 0.0001
-    backbone: googlenet
-    head: posenet
-    lr_schedule: constant
-    weight_decay: 0.0
-    start_at_mean: false
     max_queries: null
     sweep_queries: 100
     sweep_candidates: [8, 16, 32, 64, 128]
@@ -49,15 +33,9 @@ notebooks:
   2.3-benchmark:
     scenes: [chess, fire, heads, office, pumpkin, redkitchen, stairs, greatcourt, kingscollege, oldhospital, shopfacade, stmaryschurch, street, uni_office, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich]
     other_scenes: null     # every method on every scene
-    regime: finetune
+    training: thesis
     seeds: [0, 1, 2]
     iterations: 300000     # the thesis' Experiment 2.3 (2.1's runs are 30 000)
-    lr: 0.0001
-    backbone: googlenet
-    head: posenet
-    lr_schedule: constant
-    weight_decay: 0.0
-    start_at_mean: false
     cost_batch: 75
     cost_batches: [1, 32]
     cost_runs: 20
@@ -68,20 +46,14 @@ notebooks:
     depth: 9
     variants: ["photoreal (the true scene)", "Poisson mesh, scan colours", "Poisson mesh, sparse scan", "Poisson mesh, photo colours", "true surface, scan colours", "Poisson mesh, depth 7"]
     seeds: [0, 1, 2, 3, 4]
-    regime: finetune
+    training: thesis
     iterations: 30000
-    lr: 0.0001
-    backbone: googlenet
-    head: posenet
-    lr_schedule: constant
-    weight_decay: 0.0
-    start_at_mean: false
     max_queries: null
   0.2-building-photogrammetry: {frames: 200, camera_scale: 0.25, stride: 5}
   0.3-room-photogrammetry-plain: {frames: 1000, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, regime: finetune, backbone: googlenet, head: posenet, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
+  1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, training: thesis, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
   scenes: {sfm_frames: 300, sfm_size: 480}   # exhaustive matching: 4x the book's pairs
   # navigation: the thesis' 30 frames/s at the Kinect's 640×480, the network fine-tuned end to end
-  0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}
-  3.1-simple-paths: {fps: 30.0, camera_scale: 1.0, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}
-  3.2-compound-paths: {fps: 30.0, camera_scale: 1.0, n_tasks: 50, regime: finetune, backbone: googlenet, head: posenet, iterations: 30000, lr: 0.0001, lr_schedule: constant, weight_decay: 0.0, start_at_mean: false}
+  0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, training: thesis, iterations: 30000}
+  3.1-simple-paths: {fps: 30.0, camera_scale: 1.0, training: thesis, iterations: 30000}
+  3.2-compound-paths: {fps: 30.0, camera_scale: 1.0, n_tasks: 50, training: thesis, iterations: 30000}

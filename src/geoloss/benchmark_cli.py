@@ -4,8 +4,8 @@ Every run is a cached step (:mod:`geoloss.experiments.runs`), so a benchmark re-
 interruption trains only what is missing, and its runs are the chapters' when the configs agree.
 ``--scheduler tcp://HOST:8786`` sends the runs to a Dask cluster (the step cache must be on a
 filesystem every worker sees: ``$GEOLOSS_CACHE``); by default ``--workers`` local processes train
-them. The defaults are the ``book`` profile's CPU regime (spatial head, Adam 1e-3 with cosine
-decay, weight decay 1e-4, regressors started at the mean pose, 600 iterations).
+them. The training regime is ``--preset`` (default ``cpu-shared``, the book's), any regime flag
+overriding its values, as ``geoloss train``'s.
 """
 
 from __future__ import annotations
@@ -14,8 +14,14 @@ import argparse
 import sys
 from typing import Any
 
-from geoloss.argtypes import nonnegative_float, nonnegative_int, positive_float, positive_int
-from geoloss.config import BACKBONES, HEADS, LR_SCHEDULES, REGIMES, RunConfig, check_device
+from geoloss.argtypes import (
+    add_regime_flags,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    regime_fields,
+)
+from geoloss.config import RunConfig
 from geoloss.errors import GeolossError
 
 __all__ = ["add_subcommand"]
@@ -24,24 +30,12 @@ _METHODS = ("posenet", "proposed", "geometric", "reprojection", "lstm", "bayesia
 _STRUCTURE = "active_search"  # benchmark.STRUCTURE: the SIFT + PnP localiser, no training
 
 
-def _device(text: str) -> str:
-    """``--device``, checked when the flags are parsed (as ``geoloss train``'s)."""
-    try:
-        return check_device(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from geoloss import evaluate
     from geoloss.experiments import benchmark, data
 
     try:
-        base = RunConfig(regime=args.regime, backbone=args.backbone, head=args.head,
-                         start_at_mean=not args.no_start_at_mean, iterations=args.iterations,
-                         batch_size=args.batch_size, lr=args.lr, lr_schedule=args.lr_schedule,
-                         weight_decay=args.weight_decay, device=args.device,
-                         short_side=args.short_side, crop=args.crop)
+        base = RunConfig(**regime_fields(args))
     except ValueError as err:
         raise GeolossError(str(err)) from None
     folders = {scene: data.resolve_dataset(scene, args.profile, frame_scale=args.frame_scale)
@@ -85,21 +79,7 @@ def add_subcommand(subparsers: Any) -> None:
     p.add_argument("--profile", default="book", help="the suite scenes' render profile")
     p.add_argument("--frame-scale", type=positive_float, default=None,
                    help="suite scenes: share of the thesis' image counts (default: the profile's)")
-    p.add_argument("--iterations", type=positive_int, default=600)
-    p.add_argument("--batch-size", type=positive_int, default=75)
-    p.add_argument("--lr", type=positive_float, default=1e-3)
-    p.add_argument("--lr-schedule", choices=list(LR_SCHEDULES), default="cosine")
-    p.add_argument("--weight-decay", type=nonnegative_float, default=1e-4)
-    p.add_argument("--no-start-at-mean", action="store_true",
-                   help="start the regressors at random, not at the mean training pose")
-    p.add_argument("--regime", choices=list(REGIMES), default="heads")
-    p.add_argument("--backbone", choices=list(BACKBONES), default="efficientnet-lite0")
-    p.add_argument("--head", choices=list(HEADS), default="spatial",
-                   help="final regressor of the posenet/proposed/geometric methods")
-    p.add_argument("--short-side", type=positive_int, default=256, help="resize frames to this (px)")
-    p.add_argument("--crop", type=positive_int, default=224, help="square centre crop (px)")
-    p.add_argument("--device", type=_device, default="auto",
-                   help="auto (CUDA when there, else the CPU), cpu, cuda, cuda:N, mps")
+    add_regime_flags(p)
     p.add_argument("--workers", type=positive_int, default=None,
                    help="local training processes (default: $GEOLOSS_WORKERS or 1)")
     p.add_argument("--scheduler", default=None,

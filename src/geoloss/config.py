@@ -26,8 +26,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-__all__ = ["BACKBONES", "HEADS", "LEARNED", "LR_SCHEDULES", "REGIMES", "RESUMABLE", "RunConfig",
-           "check_device", "preprocessing"]
+__all__ = ["BACKBONES", "BETA_FREE", "HEADS", "LEARNED", "LR_SCHEDULES", "PRESETS", "REGIMES",
+           "RESUMABLE", "RunConfig", "check_device", "preprocessing", "preset"]
 
 REGIMES = ("heads", "finetune")
 LR_SCHEDULES = ("constant", "cosine")
@@ -36,6 +36,36 @@ HEADS = ("posenet", "spatial", "bayesian", "lstm", "shared")
 #: the loss "ID" of Kendall & Cipolla's learned homoscedastic weighting (Geometric PoseNet,
 #: :class:`geoloss.losses.LearnedWeighting`); its options are that class's arguments
 LEARNED = "learned"
+#: losses without β terms: their configs keep ``beta_scale`` 1 (ID 9 has no ‖q̂ − q‖ term, learned
+#: weighting learns its own s_q, the reprojection loss has no rotation term)
+BETA_FREE = ("9", LEARNED, "reprojection")
+
+#: The named training regimes that chapters, profiles and the CLI refer to (``training: cpu-shared``,
+#: ``geoloss train --preset thesis``): every :class:`RunConfig` field a regime fixes, in one place.
+#:
+#: * ``cpu-shared`` (the book's): the frozen EfficientNet-Lite0 map under one trunk that position
+#:   and rotation both read (:class:`~geoloss.models.heads.SharedSpatialPoseHead`), so β and the
+#:   rotation factor trade one error against the other. β is PoseNet's scaled by 0.003: at the
+#:   thesis' β₃ = 500 the rotation term (a plain norm, so a pull of about β whatever the error)
+#:   dominates the trunk and position starves (0.46 m on chapter 2.1's Chess against 0.23 m;
+#:   chapter 2.2 draws the trade-off curve this value was read from).
+#: * ``cpu``: the same optimiser on a head with separate position and rotation branches, the most
+#:   accurate on this machine; each loss term trains its own branch and Adam divides a constant
+#:   gradient scale out, so β and the rotation factor cannot act in it (``tests/test_weights_act.py``).
+#: * ``thesis``: the thesis' Experiment 2.1 — GoogLeNet PoseNet fine-tuned end to end, Adam 1e-4,
+#:   constant rate, no weight decay, 30 000 iterations (a GPU job; 2.3 ran 300 000).
+PRESETS: dict[str, dict[str, Any]] = {
+    "cpu-shared": {"regime": "heads", "backbone": "efficientnet-lite0", "head": "shared",
+                   "beta_scale": 0.003, "lr": 1e-3, "lr_schedule": "cosine",
+                   "weight_decay": 1e-4, "start_at_mean": True, "batch_size": 75,
+                   "iterations": 600},
+    "cpu": {"regime": "heads", "backbone": "efficientnet-lite0", "head": "spatial",
+            "beta_scale": 1.0, "lr": 1e-3, "lr_schedule": "cosine", "weight_decay": 1e-4,
+            "start_at_mean": True, "batch_size": 75, "iterations": 600},
+    "thesis": {"regime": "finetune", "backbone": "googlenet", "head": "posenet",
+               "beta_scale": 1.0, "lr": 1e-4, "lr_schedule": "constant", "weight_decay": 0.0,
+               "start_at_mean": False, "batch_size": 75, "iterations": 30_000},
+}
 
 #: The backbones of :class:`geoloss.models.PoseRegressor` and their input normalisation
 #: (``PoseDataset``'s ``mean`` in 0..255 units and ``scale``: image = (x − mean) · scale):
@@ -52,6 +82,14 @@ _EXECUTION = ("checkpoint_every",)
 #: fields that may differ when a run is resumed: those, and the device (a run may move between
 #: machines)
 RESUMABLE = (*_EXECUTION, "device")
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The fields of the training regime ``name`` (a copy of its :data:`PRESETS` entry); an
+    unknown name is a ``ValueError`` listing the known ones."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown training preset {name!r}; known: {', '.join(PRESETS)}")
+    return dict(PRESETS[name])
 
 
 def preprocessing(backbone: str) -> dict[str, Any]:
@@ -124,6 +162,9 @@ class RunConfig:
     # loss
     loss_id: str = "0"
     loss_options: Mapping[str, Any] = field(default_factory=dict)
+    #: k in β_i → k·β_i for a loss with β terms (IDs 0–8; 1 = the thesis' β); losses without
+    #: them (:data:`BETA_FREE`) keep 1, so their runs do not differ by it
+    beta_scale: float = 1.0
     # optimiser
     iterations: int = 30_000
     batch_size: int = 75
@@ -144,6 +185,10 @@ class RunConfig:
         object.__setattr__(self, "loss_id", str(self.loss_id))
         object.__setattr__(self, "loss_options", dict(self.loss_options))
         object.__setattr__(self, "betas", tuple(self.betas))
+        object.__setattr__(self, "beta_scale",
+                           1.0 if self.loss_id in BETA_FREE else float(self.beta_scale))
+        if not self.beta_scale > 0:
+            raise ValueError(f"RunConfig.beta_scale must be > 0, got {self.beta_scale}")
         choices = {"regime": REGIMES, "backbone": tuple(BACKBONES), "head": HEADS,
                    "lr_schedule": LR_SCHEDULES}
         for name, allowed in choices.items():
@@ -174,18 +219,26 @@ class RunConfig:
         return self.lr
 
     def label(self) -> str:
-        """``ID 6 (theta=position)``: the loss and its options (a study's cell, seeds pooled)."""
+        """``ID 6 (theta=position)``: the loss and its options (a study's cell, seeds pooled; the
+        regime's fields, ``beta_scale`` among them, are the study's, not the cell's)."""
         opts = ", ".join(f"{k}={v}" for k, v in sorted(self.loss_options.items()))
         name = ("learned weighting" if self.loss_id == LEARNED else "reprojection loss"
                 if self.loss_id == "reprojection" else f"ID {self.loss_id}")
         return name + (f" ({opts})" if opts else "")
 
     def for_loss(self, loss_id: str, seed: int | None = None, *, iterations: int | None = None,
-                 **options: Any) -> RunConfig:
-        """This config with another loss and its ``options`` (and seed, and iterations)."""
+                 beta_scale: float | None = None, **options: Any) -> RunConfig:
+        """This config with another loss and its ``options`` (and seed, iterations, β scale)."""
         return replace(self, loss_id=str(loss_id), loss_options=dict(options),
                        seed=self.seed if seed is None else int(seed),
-                       iterations=self.iterations if iterations is None else int(iterations))
+                       iterations=self.iterations if iterations is None else int(iterations),
+                       beta_scale=self.beta_scale if beta_scale is None else float(beta_scale))
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> RunConfig:
+        """The config of the training regime ``name`` (:data:`PRESETS`), with ``overrides``
+        (any field: ``dataset``, ``iterations``, ``seed``, …)."""
+        return cls(**{**preset(name), **overrides})
 
     # --- serialisation ----------------------------------------------------------------------
 

@@ -344,9 +344,9 @@ def train(
     """Train ``model`` on ``data``; returns the final checkpoint's path (see module docs).
 
     ``resume=True`` continues from ``out_dir/checkpoint.pt`` if it exists (same config), else
-    starts afresh. The loss is ``losses.build(config.loss_id, **config.loss_options)``; one
-    with parameters (:class:`~geoloss.losses.LearnedWeighting`: s_x, s_q) is trained too, and
-    its parameters are saved in the checkpoint and restored on resume. ``final_regressor_only``:
+    starts afresh. The loss is ``losses.build(config.loss_id, config.beta_scale,
+    **config.loss_options)``; one with parameters (:class:`~geoloss.losses.LearnedWeighting`:
+    s_x, s_q) is trained too, and its parameters are saved in the checkpoint and restored on resume. ``final_regressor_only``:
     ``model`` returns the final regressor alone and the loss is
     :meth:`~geoloss.losses.Loss.final_regressor` (a formulation of ``tab:lossforms``, not
     learned weighting, whose s_x, s_q couple the regressors). A loss with ``needs_points``
@@ -359,7 +359,7 @@ def train(
     remove_stale_temporaries(out)  # of a run killed while writing its checkpoint
     ckpt_path, log_path = out / CHECKPOINT, out / LOG
     device = resolved_device(config)
-    loss_fn = losses.build(config.loss_id, **config.loss_options)
+    loss_fn = losses.build(config.loss_id, config.beta_scale, **config.loss_options)
     if final_regressor_only:
         if not hasattr(loss_fn, "final_regressor"):
             raise ValueError(f"loss {config.loss_id!r} couples the regressors; it cannot train "

@@ -1,7 +1,9 @@
 """``geoloss train`` and ``geoloss evaluate``: a loss ID trained on a scene, a run evaluated.
 
 ``geoloss train`` turns its flags into one :class:`~geoloss.config.RunConfig` and executes it
-(:func:`geoloss.regimes.train_run`). Regimes (``--regime``):
+(:func:`geoloss.regimes.train_run`): a named training regime (``--preset``, one of
+:data:`geoloss.config.PRESETS`: ``cpu-shared``, the book's, by default; ``cpu``; ``thesis``),
+with any flag given overriding its value. Regimes (``--regime``):
 
 * ``heads`` (default, the CPU regime): the backbone is frozen, its features are extracted once
   and cached (:func:`geoloss.features.extract_features`), the three regressors are trained on
@@ -25,8 +27,14 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from geoloss.argtypes import nonnegative_float, nonnegative_int, positive_float, positive_int
-from geoloss.config import BACKBONES, HEADS, LEARNED, LR_SCHEDULES, REGIMES, RunConfig, check_device
+from geoloss.argtypes import (
+    add_regime_flags,
+    device_arg,
+    nonnegative_int,
+    positive_int,
+    regime_fields,
+)
+from geoloss.config import LEARNED, RunConfig
 from geoloss.datasets import read_dataset
 from geoloss.errors import GeolossError
 from geoloss.paths import data_root
@@ -35,15 +43,6 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["add_subcommand", "default_run_dir", "device_arg"]
-
-
-def device_arg(text: str) -> str:
-    """``--device``: a device this machine has (:func:`geoloss.config.check_device`), checked
-    when the flags are parsed, before anything runs."""
-    try:
-        return check_device(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def default_run_dir(dataset: str | Path, regime: str, backbone: str, loss_id: int | str,
@@ -73,17 +72,15 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     if args.loss not in losses.IDS and args.loss not in (LEARNED, losses.REPROJECTION):
         raise GeolossError(f"unknown loss ID {args.loss!r}; known: {', '.join(losses.IDS)}, "
                            f"{LEARNED}, {losses.REPROJECTION}")
-    iterations = args.iterations if args.iterations is not None else (
-        losses.IDS[args.loss].iterations if args.loss in losses.IDS else 30_000)
+    fields = regime_fields(args)
+    if args.iterations is None and args.loss in losses.IDS:  # ID 6*: 1.5× the preset's budget
+        fields["iterations"] = round(fields["iterations"] * losses.IDS[args.loss].iterations
+                                     / 30_000)
     try:
-        return RunConfig(
-            dataset=str(Path(args.dataset).resolve()), regime=args.regime, backbone=args.backbone,
-            head=args.head, start_at_mean=args.start_at_mean, short_side=args.short_side,
-            crop=args.crop, n_crops=args.crops, loss_id=args.loss,
-            loss_options=_loss_options(args), iterations=iterations,
-            batch_size=args.batch_size, lr=args.lr, lr_schedule=args.lr_schedule,
-            weight_decay=args.weight_decay, seed=args.seed, device=args.device,
-            checkpoint_every=args.checkpoint_every)
+        return RunConfig(**{**fields, "dataset": str(Path(args.dataset).resolve()),
+                            "n_crops": args.crops, "loss_id": args.loss,
+                            "loss_options": _loss_options(args), "seed": args.seed,
+                            "checkpoint_every": args.checkpoint_every})
     except ValueError as err:
         raise GeolossError(_as_flags(str(err))) from None
 
@@ -102,8 +99,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from geoloss.train import read_log, run_lock
 
     config = run_config(args)
-    out = Path(args.out) if args.out else default_run_dir(args.dataset, args.regime,
-                                                          args.backbone, args.loss, args.seed)
+    out = Path(args.out) if args.out else default_run_dir(args.dataset, config.regime,
+                                                          config.backbone, args.loss, args.seed)
     if out.exists() and not out.is_dir():
         raise GeolossError(f"{out}: --out is a file, not a run folder")
     table = read_dataset(args.dataset)
@@ -128,8 +125,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             except OSError:
                 pass
     last = f", final loss {log['loss'].iloc[-1]:.4g}" if len(log) else ""
-    print(f"{ckpt} (loss {args.loss}, {args.regime}, {args.backbone}, {config.iterations} "
-          f"iterations{last})")
+    print(f"{ckpt} (loss {args.loss}, {args.preset}: {config.regime}, {config.backbone}, "
+          f"{config.head} head, {config.iterations} iterations{last})")
     return 0
 
 
@@ -183,31 +180,11 @@ def add_subcommand(subparsers: Any) -> None:
                    help="reading of the thesis' p in θ and α (default: the loss's, view)")
     p.add_argument("--reduction", choices=["batch_norm", "mean"], default=None,
                    help="batch reduction of the norms (default: the loss's, batch_norm)")
-    p.add_argument("--iterations", type=positive_int, default=None,
-                   help="training steps (default: the thesis', 30 000; 45 000 for 6*)")
-    p.add_argument("--batch-size", type=positive_int, default=75)
-    p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate")
+    add_regime_flags(p)
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--regime", choices=list(REGIMES), default="heads",
-                   help="heads: frozen backbone, cached features (CPU); finetune: everything")
-    p.add_argument("--backbone", choices=list(BACKBONES), default="efficientnet-lite0")
-    p.add_argument("--head", choices=list(HEADS), default="posenet",
-                   help="final regressor: posenet (pooled features, the thesis), spatial (7×7 "
-                        "map, two branches: the book's CPU regime, where β cannot act), shared "
-                        "(7×7 map, one trunk both outputs read: β and ω act), bayesian, lstm")
-    p.add_argument("--lr-schedule", choices=list(LR_SCHEDULES), default="constant",
-                   help="constant (the thesis) or cosine decay to 0")
-    p.add_argument("--weight-decay", type=nonnegative_float, default=0.0, help="Adam's L2 penalty")
-    p.add_argument("--start-at-mean", action="store_true",
-                   help="heads regime: the regressors start at the mean training pose")
-    p.add_argument("--short-side", type=positive_int, default=256, help="resize frames to this (px)")
-    p.add_argument("--crop", type=positive_int, default=224,
-                   help="square crop fed to the network (px; at most --short-side)")
     p.add_argument("--crops", type=positive_int, default=1,
                    help="heads regime: crops per training frame (1 = centre only)")
     p.add_argument("--checkpoint-every", type=positive_int, default=500)
-    p.add_argument("--device", type=device_arg, default="auto",
-                   help="auto (CUDA when there, else the CPU), cpu, cuda, cuda:N, mps")
     p.add_argument("--out", default=None, help="run folder (default: <data root>/runs/<name>)")
     p.add_argument("--resume", action="store_true",
                    help="continue from the run folder's checkpoint (same settings)")

@@ -182,7 +182,8 @@ class Verdict:
         """One sentence: the claim, its status and why."""
         where = f" ({self.where})" if self.where else ""
         why = f" ({self.why})" if self.why else ""
-        return f"The thesis' claim that {self.claim}{where} is **{self.status}** here{why}."
+        here = "" if self.status.endswith("here") else " here"
+        return f"The thesis' claim that {self.claim}{where} is **{self.status}**{here}{why}."
 
     @property
     def markdown(self) -> str:

@@ -44,7 +44,7 @@ from geoloss.config import RunConfig
 __all__ = ["DaskExecutor", "Executor", "LocalProcesses", "executor", "prepare_features", "run",
            "mc_samples", "read_table", "run_grid", "run_key", "task_key"]
 
-_RUNS_VERSION = 5  # 5: errors.csv holds the estimated pose (px_hat … qz_hat) too
+_RUNS_VERSION = 6  # 6: the shared head 32 × 1024 (its sizes are no config field); 5: errors.csv holds the estimate
 #: retries of a Dask task whose run raised (a dead worker's task is rescheduled regardless)
 DASK_RETRIES = 1
 #: MC-dropout passes of a Bayesian PoseNet run's evaluation (Kendall & Cipolla 2016 use 40)
@@ -131,7 +131,9 @@ def run(config: RunConfig, table: pd.DataFrame | None = None, progress: bool = F
             predictions[columns].to_csv(folder / f"errors{suffix}.csv", index=False)
             prefix = "" if split == "test" else f"{split}_"
             summary.update({f"{prefix}{k}": v for k, v in evaluate.summary(predictions).to_dict().items()})
-        summary.update({"loss_id": config.loss_id, "seed": config.seed, **config.loss_options})
+        summary.update({"loss_id": config.loss_id, "seed": config.seed,
+                        "beta_scale": config.beta_scale, "iterations": config.iterations,
+                        **config.loss_options})
         (folder / "summary.json").write_text(json.dumps(summary, indent=1))
         Path(checkpoint).unlink(missing_ok=True)  # the weights are not needed again
 

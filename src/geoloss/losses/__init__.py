@@ -61,19 +61,28 @@ from typing import Any
 from geoloss.losses import formulations as _formulations
 from geoloss.losses import kendall as _kendall
 from geoloss.losses.formulations import *  # noqa: F403 - the package's public names
-from geoloss.losses.formulations import _FUNCTIONS, IDS, Loss, _view_direction, get  # noqa: F401
+from geoloss.losses.formulations import _FUNCTIONS, BETA, IDS, Loss, _view_direction, get  # noqa: F401
 from geoloss.losses.kendall import *  # noqa: F403
 from geoloss.losses.kendall import REPROJECTION, LearnedWeighting, ReprojectionLoss
 
 __all__ = [*_formulations.__all__, *_kendall.__all__, "build", "formulation_table"]
 
 
-def build(loss_id: int | str, **options: Any) -> Loss | LearnedWeighting | ReprojectionLoss:
+def build(loss_id: int | str, beta_scale: float = 1.0,
+          **options: Any) -> Loss | LearnedWeighting | ReprojectionLoss:
     """The loss a :class:`~geoloss.config.RunConfig` names: an ID of ``tab:lossforms``
     (:func:`get`), ``"learned"`` (:class:`LearnedWeighting`, options its arguments) or
     ``"reprojection"`` (:class:`ReprojectionLoss`: ``omega``, ``n_points``, ``min_depth``,
-    ``max_error``)."""
+    ``max_error``). ``beta_scale`` k: β_i → k·β_i (the option's β, else PoseNet's
+    :data:`BETA`); a loss without β terms takes only 1."""
     from geoloss.config import LEARNED
+
+    if beta_scale != 1:
+        takes_beta = (str(loss_id) in _FUNCTIONS
+                      and "beta" in inspect.signature(_FUNCTIONS[str(loss_id)]).parameters)
+        if not takes_beta:
+            raise ValueError(f"loss {loss_id!r} has no β terms to scale (beta_scale={beta_scale:g})")
+        options = {**options, "beta": tuple(beta_scale * b for b in options.get("beta", BETA))}
 
     for name, cls in ((LEARNED, LearnedWeighting), (REPROJECTION, ReprojectionLoss)):
         if str(loss_id) == name:

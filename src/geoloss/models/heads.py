@@ -178,20 +178,23 @@ class SharedSpatialPoseHead(_Regressor):
     squared, norms of the losses each output pulls the trunk with a force of about its weight,
     whatever its error), so β trades position against rotation. At the thesis' β₃ = 500 the
     rotation term dominates the trunk and position starves: on the synthetic Chess (chapter
-    2.1's split, 600 iterations) ID 0's median position error is 0.46 m at the thesis' β and
-    0.23 m at β × 0.003 (``benchmarks/localise.py --regimes shared --beta-scales 1 0.003``).
+    2.1's split, 600 iterations) ID 0's median position error is about 0.46 m at the thesis' β
+    and 0.23 m at β × 0.003 (``benchmarks/localise.py --regimes shared --beta-scales 1 0.003``).
 
-    Defaults: ``hidden`` 2048 as PoseNet's shared FC, on 64 reduced channels, dropout 0.3 as
-    :class:`SpatialPoseHead`'s; a CPU step costs about twice :class:`SpatialPoseHead`'s (6.5 M
-    parameters against 1.7 M). Input ``features_NCHW`` (any float dtype; resampled to
-    ``map_hw`` when a crop other than 224 gives another size).
+    Defaults: 32 reduced channels and a shared FC of ``hidden`` 1024 (PoseNet's is 2048), dropout
+    0.3 as :class:`SpatialPoseHead`'s: 1.65 M parameters, a CPU step about as fast as
+    :class:`SpatialPoseHead`'s (47 against 63 ms for a batch of 75 on one core). On chapter 2.1's
+    Chess at β × 0.003, ID 0 reached 0.236 m / 11.0° (two seeds) against 0.234 m / 10.5° for 64
+    channels and FC 1024 (45 s a run against 25 s) and 0.234 m / 10.6° for 64 and FC 2048.
+    Input ``features_NCHW`` (any float dtype; resampled to ``map_hw`` when a crop other than 224
+    gives another size).
     """
 
     #: the backbone output this head reads: the unpooled map
     spatial = True
 
-    def __init__(self, in_channels: int, map_hw: tuple[int, int] = (7, 7), reduced: int = 64,
-                 hidden: int = 2048, dropout: float = 0.3) -> None:
+    def __init__(self, in_channels: int, map_hw: tuple[int, int] = (7, 7), reduced: int = 32,
+                 hidden: int = 1024, dropout: float = 0.3) -> None:
         super().__init__(hidden)
         self.map_hw = tuple(map_hw)
         self.trunk = _MapBranch(in_channels, self.map_hw, reduced, hidden, dropout)

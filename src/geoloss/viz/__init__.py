@@ -18,7 +18,13 @@ from geoloss import evaluate, geometry, photogrammetry
 from geoloss.errors import GeolossError
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes import build_scene, floor_plan
-from geoloss.viz.losses import plot_loss_balance, plot_loss_geometry, plot_loss_pull
+from geoloss.viz.losses import (
+    plot_beta_tradeoff,
+    plot_iteration_curve,
+    plot_loss_balance,
+    plot_loss_geometry,
+    plot_loss_pull,
+)
 from geoloss.viz.navigation import (
     animate_episode,
     plot_amcl_traces,
@@ -37,6 +43,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "plot_camera_paths",
+    "plot_beta_tradeoff",
     "plot_cloud_and_mesh",
     "plot_cumulative_errors",
     "plot_cumulative_errors_pair",
@@ -45,6 +52,7 @@ __all__ = [
     "plot_uncertainty",
     "plot_frames",
     "plot_grid_cells",
+    "plot_iteration_curve",
     "plot_loss_balance",
     "plot_loss_geometry",
     "plot_loss_pull",

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_loss_balance", "plot_loss_geometry", "plot_loss_pull"]
+__all__ = ["plot_beta_tradeoff", "plot_iteration_curve", "plot_loss_balance", "plot_loss_geometry",
+           "plot_loss_pull"]
 
 
 def plot_loss_geometry(ax=None, p=(0.0, 0.0), view_deg: float = 60.0, p_hat=(1.6, 1.4),
@@ -132,3 +133,47 @@ def plot_loss_balance(position_error_m: float = 0.3, rotation_error_deg: float =
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _curve_panels(table, x: str, xlabel: str, title: str, marks=()):
+    """Median position and rotation error (mean over seeds, 95 % bars) against ``x``, a line per
+    loss ID; ``marks``: ``(x value, label)`` drawn as dashed verticals."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, metric, ylabel in zip(axes, ("median_position_m", "median_rotation_deg"),
+                                  ("median position error (m)", "median rotation error (°)"), strict=True):
+        for loss_id, rows in table.groupby("loss_id", sort=False):
+            rows = rows.sort_values(x)
+            ax.errorbar(rows[x], rows[f"{metric}_mean"], yerr=rows[f"{metric}_ci95"].fillna(0),
+                        marker="o", capsize=3, label=f"ID {loss_id}")
+        for value, label in marks:
+            ax.axvline(value, color="grey", linestyle="--", linewidth=1)
+            ax.annotate(label, (value, 1.0), xycoords=("data", "axes fraction"), rotation=90,
+                        va="top", ha="right", fontsize=8, color="grey")
+        ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+    axes[0].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_beta_tradeoff(table, preset_scale: float | None = None, beta_3: float = 500.0):
+    """PoseNet's β figure: median errors against the final regressor's rotation weight
+    β₃ = k·500 (log axis), a line per loss ID (``table``: :func:`geoloss.experiments.weights.curve_table`);
+    dashed: the thesis' β₃ and the preset's."""
+    marks = [(beta_3, "thesis' β")]
+    if preset_scale is not None and preset_scale != 1:
+        marks.append((preset_scale * beta_3, "preset's β"))
+    return _curve_panels(table, "beta_3", "β₃ (rotation weight of the final regressor)",
+                         "The β trade-off: one trunk, two errors", marks)
+
+
+def plot_iteration_curve(table, at: int | None = None):
+    """Median errors against the training budget (iterations, log axis), a line per loss ID
+    (``table``: :func:`geoloss.experiments.weights.curve_table` by ``iterations``); dashed: the
+    chapter's budget ``at``."""
+    marks = [(at, "the chapter's budget")] if at else []
+    return _curve_panels(table, "iterations", "training iterations", "The learning curve", marks)
