@@ -8,16 +8,17 @@
 Renders (or reads from the cache) the synthetic stand-in for a 7Scenes scene at ``--frame-scale``
 of the thesis' image counts, extracts the frozen EfficientNet-Lite0 features once, then trains
 ``--ids`` (default ID 0, PoseNet's default loss, and ID 6, the proposed loss) for every seed under
-each regime and each ``--beta-scales`` factor k of PoseNet's β (β_i → k·β_i; 1 = the thesis'):
+each regime and each ``--beta-scales`` factor k of PoseNet's β (β_i → k·β_i; 1 = the thesis';
+default: the regime's own, the ``cpu-shared`` preset's 0.003 for ``shared``, else 1):
 
 * ``thesis-heads``: PoseNet's pooled-feature final head, Adam 1e-4, constant rate (the thesis'
   optimiser on a frozen backbone — what the book ran before);
 * ``pooled``: the same head with the CPU regime's optimiser (Adam 1e-3, cosine decay, weight
   decay 1e-4, regressors started at the mean training pose);
-* ``spatial``: the CPU regime: that optimiser and a final head on the unpooled 7×7 map with
+* ``spatial`` (the ``cpu`` preset): that optimiser and a final head on the unpooled 7×7 map with
   separate position and rotation branches (β cannot act: each term trains its own branch, and
   Adam divides a constant gradient scale out);
-* ``shared``: that optimiser and the unpooled map under one trunk both outputs read
+* ``shared`` (the ``cpu-shared`` preset, the book's): that optimiser and the unpooled map under one trunk both outputs read
   (:class:`~geoloss.models.heads.SharedSpatialPoseHead`), where β trades position for rotation.
 
 Baselines on the same splits: mean training pose, retrieval by the backbone's pooled descriptor
@@ -28,7 +29,7 @@ the book's cached runs (``geoloss.experiments.regression.run``): a budget and re
 chapter's profile are shared with it. ``--json`` prints ``{"id0_m", "id0_deg", "id6_m",
 "id6_deg", "mean_pose_m", "mean_pose_deg", "retrieval_m", "retrieval_deg", "oracle_m",
 "oracle_deg", "train_seconds", "novel": {...}, "regimes": {...}, "curve": [...]}`` for the last
-regime and β scale (``regimes`` keys: the regime, ``"<regime> beta×<k>"`` for k ≠ 1).
+regime and β scale (``regimes`` keys: the regime, ``"<regime> beta×<k>"`` for a k not the regime's).
 """
 
 from __future__ import annotations
@@ -39,27 +40,27 @@ import time
 
 import numpy as np
 
-from geoloss.config import RunConfig
+from geoloss.config import RunConfig, preset
 from geoloss.experiments import data, regression
-from geoloss.losses import BETA
+
+
+def _preset(name: str) -> dict:
+    """A training preset's regime fields, without its budget (``--iterations`` sets that)."""
+    fields = preset(name)
+    fields.pop("iterations")
+    return fields
+
 
 REGIMES = {
     "thesis-heads": dict(head="posenet", lr=1e-4, lr_schedule="constant", weight_decay=0.0,
                          start_at_mean=False),
     "pooled": dict(head="posenet", lr=1e-3, lr_schedule="cosine", weight_decay=1e-4,
                    start_at_mean=True),
-    "spatial": dict(head="spatial", lr=1e-3, lr_schedule="cosine", weight_decay=1e-4,
-                    start_at_mean=True),
-    "shared": dict(head="shared", lr=1e-3, lr_schedule="cosine", weight_decay=1e-4,
-                   start_at_mean=True),
+    "spatial": _preset("cpu"),        # the two-branch head
+    "shared": _preset("cpu-shared"),  # one trunk; its β scale is the preset's unless --beta-scales
 }
 _BASE = {"mean_pose": "mean training pose", "retrieval": "retrieval (nearest image)",
          "retrieval_top5": "retrieval (top-5 weighted)", "oracle": "pose oracle (nearest training pose)"}
-
-
-def _beta(scale: float) -> dict:
-    """The loss options of β scaled by ``scale`` (none at 1: the chapters' cached runs)."""
-    return {} if scale == 1 else {"beta": tuple(scale * b for b in BETA)}
 
 
 def _figures(results, config: RunConfig, split: str, ids: list[str]) -> dict:
@@ -87,8 +88,9 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=75)
     ap.add_argument("--regimes", nargs="+", choices=list(REGIMES), default=list(REGIMES))
     ap.add_argument("--ids", nargs="+", default=["0", "6"], help="loss IDs to train")
-    ap.add_argument("--beta-scales", type=float, nargs="+", default=[1.0],
-                    help="factors k of PoseNet's β (β_i → k·β_i) to train every ID at")
+    ap.add_argument("--beta-scales", type=float, nargs="+", default=None,
+                    help="factors k of PoseNet's β (β_i → k·β_i) to train every ID at "
+                         "(default: each regime's own, 0.003 for shared, else 1)")
     ap.add_argument("--curve", type=int, nargs="*", default=[])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON object")
@@ -107,11 +109,11 @@ def main() -> None:
         t = time.perf_counter()
         regression.prepare_features(base, progress=not args.json)
         features_s = time.perf_counter() - t
-        for scale in args.beta_scales:
-            key = name if scale == 1 else f"{name} beta×{scale:g}"
+        for scale in args.beta_scales or [base.beta_scale]:
+            key = name if scale == base.beta_scale else f"{name} beta×{scale:g}"
             t = time.perf_counter()
             results = regression.run_study(regression.study(base, args.ids, args.seeds,
-                                                            **_beta(scale)),
+                                                            beta_scale=scale),
                                            progress=not args.json, workers=args.workers)
             figures = _figures(results, base, "test", args.ids)
             figures["beta_scale"] = scale
@@ -138,7 +140,8 @@ def main() -> None:
     for budget in args.curve:
         base = RunConfig(dataset=str(dataset), iterations=budget, batch_size=args.batch_size,
                          **REGIMES[args.regimes[-1]])
-        run = regression.run_study([regression.loss_run(base, "0", 0, **_beta(args.beta_scales[-1]))],
+        scale = (args.beta_scales or [base.beta_scale])[-1]
+        run = regression.run_study([regression.loss_run(base, "0", 0, beta_scale=scale)],
                                    progress=False).iloc[0]
         point = {"iterations": budget, "train_seconds": round(float(run["train_seconds"]), 1),
                  "id0_m": float(run["median_position_m"]), "id0_deg": float(run["median_rotation_deg"])}

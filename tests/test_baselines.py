@@ -64,6 +64,12 @@ def test_retrieval_returns_the_pose_of_the_most_similar_image():
                                np.tile([1.0, 0, 0, 0], (2, 1)), np.array([[1.0, 0, 0]]),
                                np.array([[1.0, 0, 0, 0]]), k=2)
     assert both.position_error_m.iloc[0] == pytest.approx(0.0, abs=1e-9)  # equal weights: the middle
+    # the estimate comes with the error (a localiser's input: a pose to refine or to filter)
+    far = baselines.retrieval(d_tr, d_te, p_tr, q_tr, np.zeros((2, 3)), q_tr[[3, 1]])
+    assert list(far.columns[-7:]) == list(baselines.ESTIMATE_COLUMNS)
+    assert np.allclose(far[["px_hat", "py_hat", "pz_hat"]], p_tr[[3, 1]])
+    assert np.allclose(far[["qw_hat", "qx_hat", "qy_hat", "qz_hat"]], q_tr[[3, 1]])
+    assert np.allclose(far.position_error_m, np.linalg.norm(p_tr[[3, 1]], axis=1))
 
 
 def test_the_7scenes_stand_ins_interleave_test_among_training_paths_and_add_novel_ones():

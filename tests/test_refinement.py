@@ -188,3 +188,26 @@ def test_render_is_the_view_a_query_is_scored_against(chess):
     assert ncc(grey, at_truth.astype(np.float32).mean(axis=2)) > 0.9
     assert ncc(grey, off.astype(np.float32).mean(axis=2)) < 0.7
     assert refiner.render(p, q, 160).shape[1] == 160
+
+
+@pytest.mark.slow
+def test_matching_refines_against_a_reconstructed_mesh_too(chess):
+    """Issue 23: a robot has no true mesh, only a reconstruction. A Poisson mesh of a three-station
+    scan of Chess (128 px faces, octree depth 8; 13 s to build) rendered by ``MeshRenderer``
+    replaces the scene: from 0.25 m / 12° off, matching lands within 5 cm and 2° on every query
+    (measured 0.9–2.0 cm / 0.2–0.6°; at depth 7 one of the three is not accepted): the mesh's
+    colours and shape are coarse, not wrong."""
+    from geoloss.refinement import MeshRenderer
+    from geoloss.scenes.lidar import ScanOptions, poisson_mesh, scan
+
+    scene, camera, queries = chess
+    mesh = poisson_mesh(scan(scene, ScanOptions(stations=3, face_px=128, photo_px=128)), depth=8)
+    view = MeshRenderer(mesh, camera).render(queries[0][1], queries[0][2])
+    assert view.rgb.shape == (camera.height, camera.width, 3) and (view.depth > 0).mean() > 0.9
+    refiner = Refiner(mesh, camera, RefineOptions(method="match", iterations=3))
+    for k, (image, p, q) in enumerate(queries):
+        p0, q0 = _offset(p, q, 0.25, 12.0, seed=k)
+        out = refiner.refine(image, p0, q0)
+        assert out["accepted"], k
+        assert geometry.position_error(out["p"], p) < 0.05, k
+        assert geometry.rotation_error_deg(out["q"], q) < 2.0, k

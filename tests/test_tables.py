@@ -1,8 +1,10 @@
 """Our dataset-size table beside the thesis' tab:datasetsizes."""
 
+import re
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from geoloss import datasets, tables, thesis
@@ -94,3 +96,15 @@ def test_thesis_benchmark_rows_give_the_averages_the_thesis_prints():
             assert len(cells) == len(avg["scenes"]), (dataset, method)
             assert cells.position_m.mean() == pytest.approx(m, abs=0.011), (dataset, method)
             assert cells.rotation_deg.mean() == pytest.approx(deg, abs=0.11), (dataset, method)
+
+
+def test_styled_keeps_row_labels_and_hides_a_counting_index():
+    """2.1's and 2.2's baseline tables are indexed by method: a reader must see which row is the
+    mean pose (the index was hidden for every table once, leaving numbers without labels)."""
+    labelled = pd.DataFrame({"median position m": [0.2, 0.9]}, index=pd.Index(["ID 0", "mean training pose"],
+                                                                               name="method"))
+    html = tables.styled(labelled).to_html()
+    assert re.search(r"<th[^>]*>ID 0</th>", html) and re.search(r"<th[^>]*>mean training pose</th>", html)
+    counted = tables.styled(labelled.reset_index()).to_html()
+    assert not re.search(r"<th[^>]*>0</th>", counted)  # 0 … n − 1 counts rows: hidden
+    assert re.search(r"<td[^>]*>ID 0</td>", counted)

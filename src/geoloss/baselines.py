@@ -10,7 +10,9 @@ scores, what image retrieval scores, and the best any method that returns a trai
   rotation in radians × ``metres_per_radian``): how far the test frames lie from anything the
   training set shows; a split on which this is large cannot be learned by interpolation.
 
-Each returns the per-frame errors table of :func:`geoloss.evaluate.errors`.
+Each returns the per-frame errors table of :func:`geoloss.evaluate.errors` with the estimate
+beside each error (``px_hat`` … ``qz_hat``, as a run's ``errors.csv``), so a baseline can be a
+localiser's input — a pose to refine, a fix to filter — not only a row of a table.
 """
 
 from __future__ import annotations
@@ -26,7 +28,20 @@ from geoloss.geometry import chordal_mean
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["descriptor_retrieval", "mean_pose", "pose_oracle", "retrieval"]
+__all__ = ["ESTIMATE_COLUMNS", "descriptor_retrieval", "mean_pose", "pose_oracle", "retrieval"]
+
+
+#: the estimate's columns, as the runs' errors.csv names them
+ESTIMATE_COLUMNS = ("px_hat", "py_hat", "pz_hat", "qw_hat", "qx_hat", "qy_hat", "qz_hat")
+
+
+def _estimated(p_hat: np.ndarray, q_hat: np.ndarray, p: np.ndarray, q: np.ndarray) -> pd.DataFrame:
+    """:func:`geoloss.evaluate.errors` with the estimate's columns added."""
+    out = evaluate.errors(p_hat, q_hat, p, q)
+    values = np.concatenate([np.asarray(p_hat, float).reshape(-1, 3), np.asarray(q_hat, float).reshape(-1, 4)], 1)
+    for name, column in zip(ESTIMATE_COLUMNS, values.T, strict=True):
+        out[name] = column
+    return out
 
 
 def _split(table: pd.DataFrame, split: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -42,7 +57,7 @@ def mean_pose(table: pd.DataFrame, split: str = "test") -> pd.DataFrame:
     """Errors of predicting the mean training pose for every ``split`` frame."""
     p_tr, q_tr, p_te, q_te = _split(table, split)
     n = len(p_te)
-    return evaluate.errors(np.tile(p_tr.mean(0), (n, 1)), np.tile(chordal_mean(q_tr), (n, 1)), p_te, q_te)
+    return _estimated(np.tile(p_tr.mean(0), (n, 1)), np.tile(chordal_mean(q_tr), (n, 1)), p_te, q_te)
 
 
 def pose_oracle(table: pd.DataFrame, split: str = "test", metres_per_radian: float = 1.0) -> pd.DataFrame:
@@ -54,7 +69,7 @@ def pose_oracle(table: pd.DataFrame, split: str = "test", metres_per_radian: flo
         d = np.linalg.norm(p_te[start:start + 256, None] - p_tr[None], axis=2)
         angle = 2 * np.arccos(np.clip(np.abs(q_te[start:start + 256] @ q_tr.T), 0, 1))
         best[start:start + 256] = np.argmin(d + metres_per_radian * angle, axis=1)
-    return evaluate.errors(p_tr[best], q_tr[best], p_te, q_te)
+    return _estimated(p_tr[best], q_tr[best], p_te, q_te)
 
 
 def retrieval(train_desc: np.ndarray, test_desc: np.ndarray, p_train: np.ndarray, q_train: np.ndarray,
@@ -68,12 +83,12 @@ def retrieval(train_desc: np.ndarray, test_desc: np.ndarray, p_train: np.ndarray
     k = max(1, min(int(k), len(a)))
     top = np.argsort(-sim, axis=1)[:, :k]
     if k == 1:
-        return evaluate.errors(p_train[top[:, 0]], q_train[top[:, 0]], p_test, q_test)
+        return _estimated(p_train[top[:, 0]], q_train[top[:, 0]], p_test, q_test)
     w = np.take_along_axis(sim, top, 1).clip(min=1e-6)
     w /= w.sum(1, keepdims=True)
     p_hat = np.einsum("nk,nkd->nd", w, p_train[top])
     q_hat = np.stack([chordal_mean(np.sqrt(wi)[:, None] * q_train[ti]) for wi, ti in zip(w, top, strict=True)])
-    return evaluate.errors(p_hat, q_hat, p_test, q_test)
+    return _estimated(p_hat, q_hat, p_test, q_test)
 
 
 def descriptor_retrieval(table: pd.DataFrame, split: str = "test", backbone: str = "efficientnet-lite0",

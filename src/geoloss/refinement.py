@@ -38,7 +38,7 @@ from geoloss.errors import DataError
 from geoloss.scenes.cameras import Camera
 from geoloss.scenes.mesh import Scene
 
-__all__ = ["METHODS", "RefineOptions", "Refiner", "ncc", "perturb", "ssim"]
+__all__ = ["MeshRenderer", "METHODS", "RefineOptions", "Refiner", "ncc", "perturb", "ssim"]
 
 METHODS = ("sample", "match")
 _GREY = np.array([0.299, 0.587, 0.114], np.float32)
@@ -119,16 +119,37 @@ def perturb(p: np.ndarray, q: np.ndarray, dp: np.ndarray, rotvec: np.ndarray) ->
     return np.asarray(p, float) + dp, geometry.canonical_quat(np.r_[x[3], x[:3]])
 
 
+class MeshRenderer:
+    """A coloured triangle mesh — a reconstruction such as 0.1's Poisson mesh of a laser scan
+    (:class:`geoloss.scenes.lidar.Mesh`) — rendered through ``camera`` the way the refiner uses
+    the scene renderer: ``render(p, q)`` → a view with ``rgb`` (H×W×3 uint8, unlit vertex colours,
+    black where no triangle is hit) and ``depth`` (z-depth, m, 0 on a miss)."""
+
+    def __init__(self, mesh: Any, camera: Camera):
+        from geoloss.scenes.lidar import SurfaceRenderer
+
+        self.camera = camera
+        self._surface = SurfaceRenderer(mesh.vertices, mesh.triangles, camera, colours=mesh.colours)
+
+    def render(self, p: np.ndarray, q: np.ndarray, *_: Any) -> Any:
+        from types import SimpleNamespace
+
+        rgb, depth = self._surface.render(np.asarray(p, float), np.asarray(q, float))
+        return SimpleNamespace(rgb=rgb, depth=depth)
+
+
 class Refiner:
     """Refines pose estimates against one scene model seen through one camera.
 
-    ``scene``: the model to render (a suite :class:`Scene`). ``camera``: the queries' camera (any
+    ``scene``: the model to render — a suite :class:`Scene` (its own renderer), or any coloured
+    triangle mesh with ``vertices``, ``triangles`` and per-vertex ``colours`` (a reconstruction,
+    :class:`geoloss.scenes.lidar.Mesh`; rendered by :class:`MeshRenderer`). ``camera``: the queries' camera (any
     resolution; renders are made at ``options.width`` / ``options.score_width`` with the same field
     of view, without the sensor's noise or motion blur). Picklable (the renderers and SIFT are
     built on first use, so a worker process builds its own).
     """
 
-    def __init__(self, scene: Scene, camera: Camera, options: RefineOptions | None = None):
+    def __init__(self, scene: Any, camera: Camera, options: RefineOptions | None = None):
         self.scene, self.camera = scene, camera
         self.options = options or RefineOptions()
         self._renderers: dict[int, Any] = {}
@@ -183,8 +204,11 @@ class Refiner:
             from geoloss.scenes.render import Renderer, RenderOptions
 
             cam = self.camera.scaled(width / self.camera.width)
-            self._renderers[width] = Renderer(self.scene, cam, RenderOptions(sensor=False, motion_blur_samples=0),
-                                              threads=1)
+            if isinstance(self.scene, Scene):
+                self._renderers[width] = Renderer(self.scene, cam, RenderOptions(sensor=False, motion_blur_samples=0),
+                                                  threads=1)
+            else:  # a reconstruction's mesh
+                self._renderers[width] = MeshRenderer(self.scene, cam)
         return self._renderers[width]
 
     def _query(self, image: str | Path | np.ndarray, width: int) -> np.ndarray:

@@ -59,8 +59,12 @@ def dataset_sizes(root: str | Path | None = None,
 
 
 def styled(table: pd.DataFrame, precision: int = 2):
-    """A table as the book shows it: no index, missing values as '—', fixed precision."""
-    return table.style.hide(axis="index").format(na_rep="—", precision=precision)
+    """A table as the book shows it: missing values as '—', fixed precision; the index is shown
+    when it labels the rows ("ID 0", "mean training pose") and hidden when it only counts them
+    (an unnamed 0 … n − 1)."""
+    counts_rows = isinstance(table.index, pd.RangeIndex) and table.index.name is None
+    style = table.style.hide(axis="index") if counts_rows else table.style
+    return style.format(na_rep="—", precision=precision)
 
 
 #: the benchmark's methods as the book's table heads them

@@ -417,7 +417,8 @@ def timing_study(scene: str = "uwa_lab_rich", frame_counts: Sequence[int] = (20,
     ``n_sequences`` hand-held sequences. ``mappers`` default to ``options.mapper``; exhaustive
     matching is skipped above ``exhaustive_max`` frames. Columns: ``matcher, mapper, frames,
     seconds, extract_s, match_s, map_s, registered_fraction, models, verified_pairs, label_cm,
-    label_deg`` (medians over all frames, unregistered = infinite)."""
+    label_deg`` (medians over all frames, unregistered = infinite). The runs are threaded
+    (``deterministic=False``), as a user would run COLMAP to time it."""
     longest = max(frame_counts)
     per_seq = math.ceil(longest / n_sequences)
     base = render_capture(scene, n_sequences, per_seq, "handheld", camera_scale, seed, stride=stride,
@@ -429,7 +430,9 @@ def timing_study(scene: str = "uwa_lab_rich", frame_counts: Sequence[int] = (20,
             for m in matchers:
                 if m == "exhaustive" and exhaustive_max is not None and n > exhaustive_max:
                     continue
-                opts = replace(options, matcher=m, mapper=mapper)
+                # every stage on every core: the study times what a user's machine does (its
+                # seconds vary from run to run whatever the threads; no verdict reads its models)
+                opts = replace(options, matcher=m, mapper=mapper, deterministic=False)
                 exp = run_experiment(images, opts, name=f"{scene}-timing-{n}-{m}-{mapper}", progress=progress)
                 st = exp.stats
                 rows.append({"matcher": m, "mapper": mapper, "frames": st.n_images,

@@ -117,6 +117,22 @@ class FloorMap:
         cells = np.where(occupied, OCCUPIED, np.where(seen, FREE, UNKNOWN)).astype(np.uint8)
         return replace(grid, cells=cells)
 
+    def free_iou(self, other: FloorMap) -> float:
+        """Intersection over union of the two maps' free space (area free in both / area free
+        in either), on a grid at the finer of their resolutions spanning both; 0 when neither
+        has free space."""
+        res = min(self.resolution, other.resolution)
+        corners = np.array([[*m.origin] for m in (self, other)])
+        far = np.array([[m.origin[0] + m.shape[1] * m.resolution, m.origin[1] + m.shape[0] * m.resolution]
+                        for m in (self, other)])
+        lo, hi = corners.min(0), far.max(0)
+        x = np.arange(lo[0] + res / 2, hi[0], res)
+        z = np.arange(lo[1] + res / 2, hi[1], res)
+        xz = np.stack(np.meshgrid(x, z), -1)
+        a, b = self.is_free(xz), other.is_free(xz)
+        union = int((a | b).sum())
+        return float((a & b).sum() / union) if union else 0.0
+
     def write_map_server(self, yaml_path: str | Path) -> Path:
         """Write ``<name>.yaml`` and ``<name>.pgm`` (ROS ``map_server``: trinary, negate 0,
         occupied_thresh 0.65, free_thresh 0.196), atomically; returns the YAML's path."""

@@ -103,14 +103,19 @@ def random_tasks(floor: FloorMap, n: int, min_distance: float = 1.5, seed: int =
 def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: np.ndarray,
              goal: np.ndarray, *, dt: float = 0.1, camera_every: int = 2, stop_radius: float = 0.15,
              success_radius: float = 0.3, replan_distance: float = 0.5, max_time: float | None = None,
-             max_collisions: int = 30, noise: OdometryNoise = ODOMETRY_NOISE, seed: int = 0) -> Episode:
+             max_collisions: int = 30, noise: OdometryNoise = ODOMETRY_NOISE, seed: int = 0,
+             localise_first: float = 0.0, search_turn: float = 0.4) -> Episode:
     """Drive from ``start`` (true pose) to ``goal`` with ``localiser``. ``robot_map``: the map
     inflated by the robot's radius (the robot is a point on it; leaving the free cells is a
     collision); ``plan_map``: inflated further (a margin the planner keeps). The camera renders
     every ``camera_every`` control steps of ``dt`` s (5 Hz by default); between frames the
     belief moves with the odometry. The episode ends at ``max_time`` (default 20 s plus 3× the
     shortest path at top speed) or after ``max_collisions`` blocked steps (stuck against a wall:
-    a failure, as a benchmark's step limit would make it)."""
+    a failure, as a benchmark's step limit would make it). ``localise_first`` (s): before
+    driving, the robot turns on the spot at ``search_turn`` rad/s until the localiser says it
+    is localised (its ``localised`` attribute; one without is always) or that long has passed
+    — a camera localiser's first fixes are its least reliable, and a robot that drives on them
+    leaves the path before the first good one (the time counts towards the episode's)."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     shortest = shortest_length(robot_map, start[:2], goal)
     max_time = max_time if max_time is not None else 20.0 + 3.0 * shortest / KOBUKI.v_max
@@ -122,6 +127,20 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     follower, replans = None, 0
     t, steps = 0.0, 0
     trace_t, trace_truth, trace_belief = [0.0], [robot.pose.copy()], [belief.copy()]
+    while t < localise_first and not getattr(localiser, "localised", True):
+        previous = robot.pose.copy()
+        robot.step(0.0, search_turn, dt)
+        t += dt
+        steps += 1
+        if steps % camera_every == 0:
+            frame = kinect.view(robot.pose, previous)
+            belief = localiser.update(robot.odometry.copy(), frame, robot.pose.copy())
+        else:
+            belief = _compose(belief, *relative_motion(last_odometry, robot.odometry))
+        last_odometry = robot.odometry.copy()
+        trace_t.append(t)
+        trace_truth.append(robot.pose.copy())
+        trace_belief.append(belief.copy())
     while t < max_time and robot.collisions < max_collisions and math.dist(belief[:2], goal) > stop_radius:
         if follower is None or follower.distance_ahead(belief) > replan_distance:
             try:

@@ -1,0 +1,199 @@
+"""A visual fix fused with wheel odometry by a particle filter that rejects the fix's outliers.
+
+A camera localiser (the network, a refined network pose, SIFT + PnP) gives a floor pose
+(x, z, h) now and then, and is sometimes wildly wrong; the odometry is smooth and drifts. The
+EKF of :mod:`geoloss.navigation.localisers` trusts one fixed σ and, once lost, re-initialises on
+whatever fix comes. :class:`VisualFixFilter` instead keeps a cloud of poses:
+
+* **predict** — each particle moves by the odometry's rotate–translate–rotate with the motion
+  model's noise (α1–α4, Thrun et al., *Probabilistic Robotics* 5.4);
+* **correct** — a fix z weighs each particle x by a robust likelihood, a Gaussian of the fix's
+  error (σ_p in metres, σ_h in radians) mixed with a uniform outlier density:
+  p(z | x) = (1 − ε)·N(z_p − x_p; σ_p)·N(wrap(z_h − x_h); σ_h) + ε·u, so one wrong fix scales every
+  particle by about the same ε·u and moves nothing; the fix is **accepted** when the cloud
+  gives its inlier term the larger share, P(inlier | z) = Σ w (1 − ε)N / Σ w p(z | x) > ½;
+* **sensor resetting** (Lenser & Veloso 2000) — when ``reset_after`` fixes in a row are rejected
+  yet agree with each other (within ``agree_m`` and ``agree_rad`` of the previous one), the cloud
+  is more likely wrong than a run of consistent fixes: ``reset_share`` of the particles are
+  redrawn around the last fix. This is how the filter converges from a wrong start, while an
+  isolated outlier, which the next fixes contradict, never resets it.
+
+Resampling is systematic, when the effective sample size falls below half the particles.
+:class:`NetworkParticleFilter` is the localiser of :mod:`~geoloss.navigation.localisers`'
+interface built on it (the network's pose as the fix at every frame).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from geoloss.navigation.robot import ODOMETRY_NOISE, OdometryNoise, _decompose, wrap
+
+__all__ = ["NetworkParticleFilter", "VisualFixFilter"]
+
+
+@dataclass
+class VisualFixFilter:
+    """The particle filter (module docs) over floor poses ``(x, z, h)`` (m, m, rad).
+
+    ``sigma_p``, ``sigma_h``: the fix's error when it is right (m, rad); ``outlier``: ε, the
+    prior share of wrong fixes; ``area_m2``: the floor area the uniform outlier density spreads
+    over; ``n``: particles; ``noise``: the odometry's α1–α4; ``seed``: the random draws."""
+
+    sigma_p: float = 0.3
+    sigma_h: float = 0.3
+    outlier: float = 0.2
+    area_m2: float = 50.0
+    n: int = 500
+    noise: OdometryNoise = ODOMETRY_NOISE
+    reset_after: int = 3
+    reset_share: float = 0.5
+    agree_m: float = 0.5
+    agree_rad: float = 0.5
+    seed: int = 0
+    particles: np.ndarray = field(init=False, repr=False)
+    weights: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.sigma_p <= 0 or self.sigma_h <= 0:
+            raise ValueError("sigma_p and sigma_h must be > 0")
+        if not 0 < self.outlier < 1:
+            raise ValueError(f"outlier must lie in (0, 1), got {self.outlier}")
+        self.rng = np.random.default_rng(self.seed)
+        self.particles = np.zeros((0, 3))
+        self.weights = np.zeros(0)
+        self.accepted = self.rejected = self.resets = 0
+        self._streak: list[np.ndarray] = []
+
+    # --- state -----------------------------------------------------------------------------------
+
+    @property
+    def initialised(self) -> bool:
+        return len(self.particles) > 0
+
+    def initialise(self, pose: np.ndarray, sd_p: float, sd_h: float) -> None:
+        """The cloud: ``n`` poses drawn around ``pose`` (σ ``sd_p`` m, ``sd_h`` rad)."""
+        pose = np.asarray(pose, float)
+        self.particles = np.column_stack([
+            self.rng.normal(pose[0], sd_p, self.n), self.rng.normal(pose[1], sd_p, self.n),
+            wrap(self.rng.normal(pose[2], sd_h, self.n))])
+        self.weights = np.full(self.n, 1.0 / self.n)
+
+    def estimate(self) -> np.ndarray:
+        """The weighted mean position and circular mean heading."""
+        w = self.weights
+        x, z = w @ self.particles[:, 0], w @ self.particles[:, 1]
+        h = math.atan2(w @ np.sin(self.particles[:, 2]), w @ np.cos(self.particles[:, 2]))
+        return np.array([x, z, h])
+
+    def spread(self) -> float:
+        """The cloud's weighted position standard deviation (m): small once localised."""
+        mean = self.estimate()[:2]
+        d2 = ((self.particles[:, :2] - mean) ** 2).sum(1)
+        return float(math.sqrt(self.weights @ d2))
+
+    # --- the filter ------------------------------------------------------------------------------
+
+    def predict(self, rot1: float, trans: float, rot2: float) -> None:
+        """Move every particle by one odometry step, with the motion model's noise."""
+        a, t, n = self.noise, abs(trans), len(self.particles)
+        r1 = rot1 + self.rng.normal(0.0, a.alpha1 * abs(rot1) + a.alpha2 * t + 1e-9, n)
+        tr = trans + self.rng.normal(0.0, a.alpha3 * t + a.alpha4 * (abs(rot1) + abs(rot2)) + 1e-9, n)
+        r2 = rot2 + self.rng.normal(0.0, a.alpha1 * abs(rot2) + a.alpha2 * t + 1e-9, n)
+        h = self.particles[:, 2] + r1
+        self.particles[:, 0] += tr * np.sin(h)
+        self.particles[:, 1] += tr * np.cos(h)
+        self.particles[:, 2] = wrap(h + r2)
+
+    def _inlier_density(self, fix: np.ndarray) -> np.ndarray:
+        d2 = ((self.particles[:, :2] - fix[:2]) ** 2).sum(1)
+        dh = wrap(fix[2] - self.particles[:, 2])
+        return (np.exp(-0.5 * d2 / self.sigma_p ** 2) / (2 * math.pi * self.sigma_p ** 2)
+                * np.exp(-0.5 * dh ** 2 / self.sigma_h ** 2) / (math.sqrt(2 * math.pi) * self.sigma_h))
+
+    def correct(self, fix: np.ndarray) -> bool:
+        """Weigh the cloud by one fix ``(x, z, h)``; True if the fix was accepted (an inlier
+        by the cloud's account). The first fix initialises the cloud around itself."""
+        fix = np.asarray(fix, float)
+        if not self.initialised:
+            self.initialise(fix, 2 * self.sigma_p, 2 * self.sigma_h)
+            self.accepted += 1
+            return True
+        inlier = (1 - self.outlier) * self._inlier_density(fix)
+        uniform = self.outlier / (self.area_m2 * 2 * math.pi)
+        likelihood = inlier + uniform
+        p_inlier = float(self.weights @ inlier / (self.weights @ likelihood))
+        self.weights = self.weights * likelihood
+        self.weights /= self.weights.sum()
+        accepted = p_inlier > 0.5
+        if accepted:
+            self.accepted += 1
+            self._streak = []
+        else:
+            self.rejected += 1
+            self._reset_if_consistent(fix)
+        if 1.0 / float(self.weights @ self.weights) < len(self.weights) / 2:
+            self._resample()
+        return accepted
+
+    def _reset_if_consistent(self, fix: np.ndarray) -> None:
+        if self._streak:
+            last = self._streak[-1]
+            if (np.hypot(*(fix[:2] - last[:2])) > self.agree_m
+                    or abs(float(wrap(fix[2] - last[2]))) > self.agree_rad):
+                self._streak = []  # the rejected fixes disagree: outliers, not a wrong cloud
+        self._streak.append(fix)
+        if len(self._streak) < self.reset_after:
+            return
+        k = int(round(self.reset_share * len(self.particles)))
+        worst = np.argsort(self.weights)[:k]
+        self.particles[worst] = np.column_stack([
+            self.rng.normal(fix[0], self.sigma_p, k), self.rng.normal(fix[1], self.sigma_p, k),
+            wrap(self.rng.normal(fix[2], self.sigma_h, k))])
+        self.weights = np.full(len(self.particles), 1.0 / len(self.particles))
+        self.resets += 1
+        self._streak = []
+
+    def _resample(self) -> None:
+        n = len(self.weights)
+        positions = (self.rng.random() + np.arange(n)) / n
+        index = np.minimum(np.searchsorted(np.cumsum(self.weights), positions), n - 1)
+        self.particles = self.particles[index].copy()
+        self.weights = np.full(n, 1.0 / n)
+
+
+class NetworkParticleFilter:
+    """The network's floor pose at every frame, fused with the odometry by a
+    :class:`VisualFixFilter` (its options: ``filter_options``); the localisers' interface.
+    ``accepted_last``: whether the last frame's fix was accepted; ``localised``: it was, and the
+    cloud's spread is under ``localised_m`` (what :func:`~geoloss.navigation.navigate.navigate`
+    waits for before it drives, with ``localise_first``)."""
+
+    name = "network + odometry (particle filter)"
+
+    def __init__(self, predictor: Any, sigma_p: float, sigma_h: float, seed: int = 0,
+                 localised_m: float = 0.3, **filter_options: Any) -> None:
+        self.predictor, self.seed, self.localised_m = predictor, seed, localised_m
+        self.options = {"sigma_p": sigma_p, "sigma_h": sigma_h, **filter_options}
+
+    def reset(self, start: np.ndarray) -> None:  # the true start is not the camera's to know
+        self.filter = VisualFixFilter(seed=self.seed, **self.options)
+        self.last: np.ndarray | None = None
+        self.accepted_last = False
+
+    def update(self, odometry: np.ndarray, frame: Any, truth: np.ndarray) -> np.ndarray:
+        odometry = np.asarray(odometry, float)
+        if self.last is not None and self.filter.initialised:
+            self.filter.predict(*_decompose(self.last, odometry))
+        self.last = odometry.copy()
+        fix = self.predictor.floor_poses([frame.rgb])[0]
+        self.accepted_last = self.filter.correct(fix)
+        return self.filter.estimate()
+
+    @property
+    def localised(self) -> bool:
+        return bool(self.accepted_last and self.filter.spread() < self.localised_m)

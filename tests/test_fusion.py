@@ -1,0 +1,148 @@
+"""The particle filter that fuses a visual fix with the wheel odometry (issue 23): it must
+reject an isolated wrong fix, converge from a wrong start when the fixes agree, and beat the
+fixes themselves while the robot drives."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from geoloss.navigation.fusion import NetworkParticleFilter, VisualFixFilter
+from geoloss.navigation.robot import _decompose, wrap
+
+
+def _converged(pose, seed=0, **kw):
+    f = VisualFixFilter(sigma_p=0.2, sigma_h=0.1, seed=seed, **kw)
+    rng = np.random.default_rng(seed + 100)
+    for _ in range(10):  # a standing robot, fixes with the fix's own error
+        f.correct(pose + rng.normal(0, [0.2, 0.2, 0.1]))
+    return f
+
+
+def test_an_isolated_outlier_fix_is_rejected_and_moves_nothing():
+    pose = np.array([1.0, 2.0, 0.3])
+    f = _converged(pose)
+    before = f.estimate()
+    assert np.hypot(*(before[:2] - pose[:2])) < 0.15
+    # 0.8 m and 34° off (4σ, 6σ): a plain Gaussian likelihood accepts it and pulls the estimate
+    # 0.10 m towards it (measured with ε → 0); the outlier term keeps every particle's weight at
+    # about ε·u, so the estimate stays put to well within the fix's σ
+    assert not f.correct(pose + np.array([0.8, 0.0, 0.6]))
+    after = f.estimate()
+    assert np.hypot(*(after[:2] - before[:2])) < 0.02 and abs(wrap(after[2] - before[2])) < 0.02
+    assert not f.correct(np.array([4.0, -1.0, 2.5]))  # 4.2 m and 126° off
+    assert f.rejected == 2 and f.resets == 0
+    assert f.correct(pose + np.array([0.1, -0.1, 0.05]))  # the next good fix is accepted again
+
+
+def test_two_disagreeing_outliers_in_a_row_do_not_reset_the_cloud():
+    pose = np.array([0.0, 0.0, 0.0])
+    f = _converged(pose, reset_after=2)
+    f.correct(np.array([3.0, 3.0, 1.0]))
+    f.correct(np.array([-3.0, 2.0, -2.0]))  # rejected too, but 6 m from the previous one
+    assert f.resets == 0 and np.hypot(*f.estimate()[:2]) < 0.15
+
+
+def test_the_filter_converges_from_a_wrong_start_when_the_fixes_agree():
+    truth = np.array([2.0, -1.0, 1.0])
+    f = VisualFixFilter(sigma_p=0.2, sigma_h=0.1, seed=3)
+    f.initialise(np.array([-2.0, 3.0, -2.0]), 0.1, 0.05)  # confidently 5.7 m and 172° wrong
+    rng = np.random.default_rng(7)
+    errors = []
+    for _ in range(15):
+        f.correct(truth + rng.normal(0, [0.2, 0.2, 0.1]))
+        errors.append(np.hypot(*(f.estimate()[:2] - truth[:2])))
+    assert f.resets >= 1  # the consistent rejected fixes reset the cloud …
+    assert errors[0] > 3 and max(errors[-5:]) < 0.25  # … and it ends where the fixes are
+    assert abs(wrap(f.estimate()[2] - truth[2])) < 0.15
+
+
+def test_fusing_beats_the_fixes_alone_along_a_drive():
+    rng = np.random.default_rng(0)
+    f = VisualFixFilter(sigma_p=0.3, sigma_h=0.2, seed=1)
+    pose, odometry = np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0])
+    fix_err, fused_err = [], []
+    for step in range(120):  # 0.05 m a step along a slow left curve
+        new = np.array([pose[0] + 0.05 * math.sin(pose[2]), pose[1] + 0.05 * math.cos(pose[2]),
+                        float(wrap(pose[2] + 0.01))])
+        new_odometry = odometry + (new - pose) * (1 + rng.normal(0, 0.03))
+        if f.initialised:
+            f.predict(*_decompose(odometry, new_odometry))
+        pose, odometry = new, new_odometry
+        fix = pose + rng.normal(0, [0.3, 0.3, 0.2])
+        if step % 10 == 5:
+            fix = fix + np.array([3.0, -2.0, 2.0])  # one in ten is far off
+        f.correct(fix)
+        if step >= 20:
+            fix_err.append(np.hypot(*(fix[:2] - pose[:2])))
+            fused_err.append(np.hypot(*(f.estimate()[:2] - pose[:2])))
+    assert np.median(fused_err) < 0.5 * np.median(fix_err)
+    assert max(fused_err) < 0.4  # no outlier dragged it off
+
+
+def test_the_localiser_interface_waits_for_the_camera_and_reports_acceptance():
+    class Predictor:
+        def __init__(self):
+            self.poses = iter([np.array([1.0, 1.0, 0.0])] * 3 + [np.array([5.0, 5.0, 2.0])])
+
+        def floor_poses(self, frames):
+            return [next(self.poses)]
+
+    class Frame:
+        rgb = None
+
+    loc = NetworkParticleFilter(Predictor(), 0.2, 0.1, seed=0)
+    loc.reset(np.array([9.0, 9.0, 0.0]))  # the true start is ignored: the camera must find it
+    for _ in range(3):
+        estimate = loc.update(np.zeros(3), Frame(), None)
+        assert loc.accepted_last
+    assert np.hypot(estimate[0] - 1, estimate[1] - 1) < 0.2
+    loc.update(np.zeros(3), Frame(), None)
+    assert not loc.accepted_last
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match="outlier must lie in"):
+        VisualFixFilter(outlier=1.0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        VisualFixFilter(sigma_p=0)
+
+
+def test_the_robot_turns_on_the_spot_until_its_localiser_is_localised():
+    from geoloss.navigation.floormap import FREE, FloorMap
+    from geoloss.navigation.navigate import navigate
+    from geoloss.navigation.robot import KOBUKI
+
+    cells = np.full((120, 120), FREE, np.uint8)
+    cells[[0, -1], :] = cells[:, [0, -1]] = 1
+    floor = FloorMap(cells, 0.05, (0.0, 0.0))
+    robot_map, plan_map = floor.inflate(KOBUKI.radius), floor.inflate(KOBUKI.radius + 0.1)
+
+    class Blind:
+        def view(self, pose, previous=None):
+            return None
+
+    class Slow:  # knows the truth, but says it is localised only from its 6th frame on
+        name = "slow"
+
+        def reset(self, start):
+            self.frames = 0
+
+        @property
+        def localised(self):
+            return self.frames >= 6
+
+        def update(self, odometry, frame, truth):
+            self.frames += 1
+            return np.asarray(truth, float).copy()
+
+    start, goal = np.array([1.5, 1.5, 0.0]), np.array([4.5, 4.5])
+    waited = navigate(Slow(), Blind(), robot_map, plan_map, start, goal, localise_first=5.0)
+    hurried = navigate(Slow(), Blind(), robot_map, plan_map, start, goal)
+    assert waited.success and hurried.success
+    # 5 more camera frames at 5 Hz = 1 s on the spot before it moved, then the same drive
+    still = np.hypot(*(waited.truth[:, :2] - start[:2]).T) < 1e-9
+    assert still[: int(np.argmin(still))].size >= 10 and waited.time_s > hurried.time_s
+    assert abs(waited.truth[int(np.argmin(still)) - 1, 2] - start[2]) > 0.2  # it turned meanwhile
