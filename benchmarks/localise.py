@@ -104,8 +104,8 @@ def main() -> None:
                     "regimes": {}}
     last = None
     for name in args.regimes:
-        base = RunConfig(dataset=str(dataset), iterations=args.iterations,
-                         batch_size=args.batch_size, **REGIMES[name])
+        base = RunConfig(**{**REGIMES[name], "dataset": str(dataset),
+                            "iterations": args.iterations, "batch_size": args.batch_size})
         t = time.perf_counter()
         regression.prepare_features(base, progress=not args.json)
         features_s = time.perf_counter() - t
@@ -138,8 +138,8 @@ def main() -> None:
                       f"({figures['train_seconds']:.0f} s a run)", flush=True)
     curve = []
     for budget in args.curve:
-        base = RunConfig(dataset=str(dataset), iterations=budget, batch_size=args.batch_size,
-                         **REGIMES[args.regimes[-1]])
+        base = RunConfig(**{**REGIMES[args.regimes[-1]], "dataset": str(dataset),
+                            "iterations": budget, "batch_size": args.batch_size})
         scale = (args.beta_scales or [base.beta_scale])[-1]
         run = regression.run_study([regression.loss_run(base, "0", 0, beta_scale=scale)],
                                    progress=False).iloc[0]
