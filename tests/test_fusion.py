@@ -146,3 +146,52 @@ def test_the_robot_turns_on_the_spot_until_its_localiser_is_localised():
     still = np.hypot(*(waited.truth[:, :2] - start[:2]).T) < 1e-9
     assert still[: int(np.argmin(still))].size >= 10 and waited.time_s > hurried.time_s
     assert abs(waited.truth[int(np.argmin(still)) - 1, 2] - start[2]) > 0.2  # it turned meanwhile
+
+
+def test_refined_fixes_start_from_the_belief_and_count_only_accepted_refinements():
+    from geoloss.geometry import yaw_pitch_quat
+    from geoloss.navigation.fusion import CameraParticleFilter, RefinedFixes, StructureFixes
+
+    truth = np.array([1.0, 2.0, 0.5])
+
+    class Refiner:  # lands on the truth from within 1 m of it, else refuses (as a refiner
+        def __init__(self):  # that fails from far off)
+            self.starts = []
+
+        def refine(self, image, p, q):
+            self.starts.append(np.array([p[0], p[2]]))
+            if np.hypot(p[0] - truth[0], p[2] - truth[1]) > 1.0:
+                return {"accepted": False, "p": p, "q": q}
+            return {"accepted": True, "p": np.array([truth[0], 0.45, truth[1]]),
+                    "q": yaw_pitch_quat(np.asarray(truth[2]))}
+
+    class Network:  # 0.6 m off: close enough for the refiner
+        def floor_poses(self, frames):
+            return [truth + np.array([0.6, 0.0, 0.4])]
+
+    class Frame:
+        rgb = None
+
+    refiner = Refiner()
+    fixes = RefinedFixes(refiner, Network())
+    fix = fixes(Frame(), None)  # no belief yet: from the network's pose
+    assert np.allclose(fix[:2], truth[:2]) and abs(wrap(fix[2] - truth[2])) < 1e-6
+    assert np.allclose(refiner.starts[-1], (truth + [0.6, 0, 0])[:2])
+    assert np.allclose(fixes(Frame(), truth + [0.1, 0.1, 0])[:2], truth[:2])
+    assert np.allclose(refiner.starts[-1], (truth + [0.1, 0.1, 0])[:2])  # the belief goes first
+    assert RefinedFixes(refiner)(Frame(), truth + [3.0, 0, 0]) is None  # refused, no network
+    loc = CameraParticleFilter(RefinedFixes(refiner), 0.05, 0.05, name="refined")
+    loc.reset(truth)
+    assert np.isnan(loc.update(np.zeros(3), Frame(), None)).all()  # no belief, no network: no fix
+    assert not loc.accepted_last
+
+    class Structure:
+        def __init__(self, ok):
+            self.ok = ok
+
+        def localize(self, image):
+            return {"success": self.ok, "p": np.array([truth[0], 1.2, truth[1]]),
+                    "q": yaw_pitch_quat(np.asarray(truth[2]))}
+
+    assert np.allclose(StructureFixes(Structure(True))(Frame(), None)[:2], truth[:2])
+    assert StructureFixes(Structure(False))(Frame(), None) is None

@@ -19,8 +19,11 @@ whatever fix comes. :class:`VisualFixFilter` instead keeps a cloud of poses:
   isolated outlier, which the next fixes contradict, never resets it.
 
 Resampling is systematic, when the effective sample size falls below half the particles.
-:class:`NetworkParticleFilter` is the localiser of :mod:`~geoloss.navigation.localisers`'
-interface built on it (the network's pose as the fix at every frame).
+:class:`CameraParticleFilter` is the localiser of :mod:`~geoloss.navigation.localisers`'
+interface built on it, fed by a source of fixes: the network (:class:`NetworkFixes`; the
+:class:`NetworkParticleFilter`), render-and-compare refinement against a reconstruction
+(:class:`RefinedFixes`) or SIFT + PnP against an SfM model (:class:`StructureFixes`) — each
+may give no fix for a frame.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ import numpy as np
 
 from geoloss.navigation.robot import ODOMETRY_NOISE, OdometryNoise, _decompose, wrap
 
-__all__ = ["NetworkParticleFilter", "VisualFixFilter"]
+__all__ = ["CameraParticleFilter", "NetworkFixes", "NetworkParticleFilter", "RefinedFixes", "StructureFixes",
+           "VisualFixFilter"]
 
 
 @dataclass
@@ -166,18 +170,76 @@ class VisualFixFilter:
         self.weights = np.full(n, 1.0 / n)
 
 
-class NetworkParticleFilter:
-    """The network's floor pose at every frame, fused with the odometry by a
-    :class:`VisualFixFilter` (its options: ``filter_options``); the localisers' interface.
-    ``accepted_last``: whether the last frame's fix was accepted; ``localised``: it was, and the
-    cloud's spread is under ``localised_m`` (what :func:`~geoloss.navigation.navigate.navigate`
-    waits for before it drives, with ``localise_first``)."""
+class NetworkFixes:
+    """Fixes from the network alone: its floor pose of every frame (``predictor``: a
+    :class:`~geoloss.navigation.localisers.PosePredictor`)."""
 
-    name = "network + odometry (particle filter)"
+    def __init__(self, predictor: Any) -> None:
+        self.predictor = predictor
 
-    def __init__(self, predictor: Any, sigma_p: float, sigma_h: float, seed: int = 0,
-                 localised_m: float = 0.3, **filter_options: Any) -> None:
-        self.predictor, self.seed, self.localised_m = predictor, seed, localised_m
+    def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
+        return self.predictor.floor_poses([frame.rgb])[0]
+
+
+class RefinedFixes:
+    """Fixes from render-and-compare refinement (:class:`geoloss.refinement.Refiner`, against a
+    reconstruction or any renderable model): the refiner starts from the filter's belief once
+    it has one (refinement fails from a heading more than about 45° off, which the network's
+    pose often is and a localised belief is not) and otherwise from the network's pose
+    (``predictor``; None: no fix until the filter has a belief). Only an accepted refinement is
+    a fix (an accepted refinement was never more than 0.3 m off in issue 23's study); the rest
+    give none. ``height``: the camera above the floor (m)."""
+
+    def __init__(self, refiner: Any, predictor: Any | None = None, height: float | None = None) -> None:
+        from geoloss.navigation.simulate import CAMERA_HEIGHT
+
+        self.refiner, self.predictor = refiner, predictor
+        self.height = CAMERA_HEIGHT if height is None else float(height)
+
+    def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
+        from geoloss.geometry import yaw
+        from geoloss.navigation.simulate import floor_pose_to_camera
+
+        starts = [] if belief is None else [np.asarray(belief, float)]
+        if self.predictor is not None:
+            starts.append(self.predictor.floor_poses([frame.rgb])[0])
+        for start in starts:
+            p, q = floor_pose_to_camera(start, self.height)
+            out = self.refiner.refine(frame.rgb, p, q)
+            if out["accepted"]:
+                return np.array([out["p"][0], out["p"][2], float(yaw(np.asarray(out["q"], float)))])
+        return None
+
+
+class StructureFixes:
+    """Fixes from SIFT + PnP against an SfM model (:class:`geoloss.photogrammetry.localize.StructureLocalizer`,
+    the hloc-style localiser): a frame it localises is a fix, one it cannot gives none."""
+
+    def __init__(self, localizer: Any) -> None:
+        self.localizer = localizer
+
+    def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
+        from geoloss.geometry import yaw
+
+        out = self.localizer.localize(frame.rgb)
+        if not out["success"]:
+            return None
+        return np.array([out["p"][0], out["p"][2], float(yaw(np.asarray(out["q"], float)))])
+
+
+class CameraParticleFilter:
+    """A camera's fixes (``fixes(frame, belief)`` → a floor pose, or None for none this frame:
+    :class:`NetworkFixes`, :class:`RefinedFixes`, :class:`StructureFixes`) fused with the
+    odometry by a :class:`VisualFixFilter` (its options: ``filter_options``); the localisers'
+    interface. ``accepted_last``: whether the last frame gave a fix the filter accepted;
+    ``localised``: it did, and the cloud's spread is under ``localised_m`` (what
+    :func:`~geoloss.navigation.navigate.navigate` waits for before it drives, with
+    ``localise_first``). Until the first fix the estimate is NaN."""
+
+    def __init__(self, fixes: Any, sigma_p: float, sigma_h: float, seed: int = 0,
+                 localised_m: float = 0.3, name: str = "camera + odometry (particle filter)",
+                 **filter_options: Any) -> None:
+        self.fixes, self.seed, self.localised_m, self.name = fixes, seed, localised_m, name
         self.options = {"sigma_p": sigma_p, "sigma_h": sigma_h, **filter_options}
 
     def reset(self, start: np.ndarray) -> None:  # the true start is not the camera's to know
@@ -190,10 +252,21 @@ class NetworkParticleFilter:
         if self.last is not None and self.filter.initialised:
             self.filter.predict(*_decompose(self.last, odometry))
         self.last = odometry.copy()
-        fix = self.predictor.floor_poses([frame.rgb])[0]
-        self.accepted_last = self.filter.correct(fix)
-        return self.filter.estimate()
+        belief = self.filter.estimate() if self.filter.initialised else None
+        fix = self.fixes(frame, belief)
+        self.accepted_last = fix is not None and self.filter.correct(fix)
+        return self.filter.estimate() if self.filter.initialised else np.full(3, np.nan)
 
     @property
     def localised(self) -> bool:
         return bool(self.accepted_last and self.filter.spread() < self.localised_m)
+
+
+class NetworkParticleFilter(CameraParticleFilter):
+    """:class:`CameraParticleFilter` of the network's pose at every frame (:class:`NetworkFixes`)."""
+
+    def __init__(self, predictor: Any, sigma_p: float, sigma_h: float, seed: int = 0,
+                 localised_m: float = 0.3, **filter_options: Any) -> None:
+        super().__init__(NetworkFixes(predictor), sigma_p, sigma_h, seed, localised_m,
+                         "network + odometry (particle filter)", **filter_options)
+        self.predictor = predictor
