@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 PROFILE ?= book
 STAMP  := $(VENV)/.installed
 
-.PHONY: all install book test test-fast lint smoke clean distclean
+.PHONY: all install book lab test test-fast lint smoke clean distclean
 
 all: book
 
@@ -22,6 +22,14 @@ install: $(STAMP)
 ## make book: execute every notebook at $(PROFILE) (papermill) and build book/_build/html
 book: install
 	$(BIN)/geoloss book --profile $(PROFILE)
+
+## make lab: JupyterLab on notebooks/ with the project's kernel (the .venv's python3); the
+## chapters run at $$GEOLOSS_PROFILE (default smoke). LAB_ARGS: e.g. --no-browser --port 8890
+GEOLOSS_PROFILE ?= smoke
+LAB_ARGS ?=
+lab: install
+	GEOLOSS_PROFILE=$(GEOLOSS_PROFILE) $(BIN)/jupyter lab --notebook-dir=notebooks \
+	    $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 ## make test: lint, unit tests, every notebook at the smoke profile, a book build and a headless
 ## browser reading it (Debian's chromium, installed here)

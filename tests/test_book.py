@@ -29,7 +29,7 @@ def test_committed_notebook_has_no_outputs_and_a_parameters_cell(path):
 
 def test_every_notebook_is_a_chapter_and_every_profile_loads():
     assert sorted(book.chapter_names(LAYOUT)) == sorted(p.stem for p in NOTEBOOKS)
-    for profile in book.PROFILES:
+    for profile in book.profile_names():
         data = book.load_profile(profile, LAYOUT)
         for name in data.get("notebooks", {}):
             assert (ROOT / "notebooks" / f"{name}.ipynb").is_file(), f"{profile}: {name}"

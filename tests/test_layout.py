@@ -34,6 +34,7 @@ STAGES: dict[str, int] = {
     "geoloss.experiments": 9,
     "geoloss.viz": 10, "geoloss.tables": 10,
     "geoloss.training_cli": 11, "geoloss.benchmark_cli": 11, "geoloss.book": 11, "geoloss.browser": 11,
+    "geoloss.chapter_params": 11,
     "geoloss.cli": 11,
 }
 #: the one module allowed past the size limit: one cohesive class (the ray-casting renderer)

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
-import re
 from pathlib import Path
 
 import pytest
@@ -92,21 +90,17 @@ def test_geoloss_train_scales_the_presets_budget_for_id_6_star(tmp_path):
     assert (config.regime, config.iterations, config.loss_id) == ("finetune", 45_000, "6*")
 
 
-def _parameter_cells():
-    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
-        for cell in json.loads(path.read_text())["cells"]:
-            if "parameters" in cell.get("metadata", {}).get("tags", []):
-                yield path, "".join(cell["source"])
-
-
 def test_no_chapter_or_profile_types_a_regime_field_and_every_name_is_a_preset():
+    from geoloss.chapter_params import declared
+
     trains = 0
-    for path, source in _parameter_cells():
-        typed = [f for f in REGIME_FIELDS if re.search(rf"^{f}\s*=", source, re.M)]
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        params = declared(path)
+        typed = [f for f in REGIME_FIELDS if f in params]
         assert not typed, f"{path.name} types {typed}: name a preset (training = ...) instead"
-        if m := re.search(r'^training\s*=\s*"([^"]+)"', source, re.M):
+        if "training" in params:
             trains += 1
-            assert m.group(1) in PRESETS, path.name
+            assert params["training"].default in PRESETS, path.name
     assert trains >= 9  # every chapter that trains a network
     for profile in (ROOT / "book" / "params").glob("*.yaml"):
         for name, values in (yaml.safe_load(profile.read_text())["notebooks"] or {}).items():

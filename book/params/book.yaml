@@ -1,6 +1,14 @@
 # Profile "book": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: book`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
+render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
+  purpose: "a 2-core CPU machine: scaled-down data, heads on frozen features"
+  frame_scale: 0.05           # of the thesis' image counts
+  min_train: 40
+  min_test: 20
+  min_sequence: 10
+  image_scale: {dslr: 0.25, kinect7scenes: 1.0, kinect_turtlebot: 1.0}
+  shadows: false
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
   results: {}      # reads the executed chapters: executed last

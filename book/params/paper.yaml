@@ -1,6 +1,14 @@
 # Profile "paper": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: paper`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
+render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
+  purpose: "a GPU and the real datasets: the thesis' settings"
+  frame_scale: 1.0
+  min_train: 1
+  min_test: 1
+  min_sequence: 1
+  image_scale: {dslr: 1.0, kinect7scenes: 1.0, kinect_turtlebot: 1.0}
+  shadows: true
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
   results: {}      # reads the executed chapters: executed last

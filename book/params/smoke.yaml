@@ -1,6 +1,14 @@
 # Profile "smoke": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: smoke`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
+render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
+  purpose: "CI: tiny data, seconds to minutes per chapter"
+  frame_scale: 0.005          # of the thesis' image counts
+  min_train: 12
+  min_test: 6
+  min_sequence: 6
+  image_scale: {dslr: 0.16666666666666666, kinect7scenes: 0.5, kinect_turtlebot: 0.5}
+  shadows: false
 notebooks:
   2.0-primer: {}   # figures only: the same at every profile
   results: {}      # reads the executed chapters: executed last

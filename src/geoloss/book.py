@@ -41,7 +41,7 @@ from geoloss.browser import broken_references, find_chromium, rendered_dom, scre
 from geoloss.cache import remove_stale_temporaries, temp_prefix
 from geoloss.errors import GeolossError
 from geoloss.paths import project_root
-from geoloss.profiles import PROFILES
+from geoloss.profiles import get_profile, profile_names, read_profile
 
 _META_KEY = "geoloss"
 
@@ -85,32 +85,9 @@ class BookLayout:
 
 
 def load_profile(profile: str, layout: BookLayout | None = None) -> dict[str, Any]:
-    """The parsed ``book/params/<profile>.yaml``."""
+    """The parsed ``book/params/<profile>.yaml`` (:func:`geoloss.profiles.read_profile`)."""
     layout = layout or BookLayout.default()
-    path = layout.params / f"{profile}.yaml"
-    if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in layout.params.glob("*.yaml")))
-        raise GeolossError(f"{path}: no such profile (known: {known})")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as err:
-        line = err.object[:err.start].count(b"\n") + 1
-        raise GeolossError(f"{path}:{line}: not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset "
-                           f"{err.start})") from None
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark is not None else ""
-        # the problem alone: the error's own text spans lines (context, a quote of the source)
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise GeolossError(f"{path}{line}: invalid YAML: {problem}") from None
-    if data is None:  # an empty profile: every notebook's defaults
-        data = {}
-    if not isinstance(data, dict):
-        raise GeolossError(f"{path}: a profile must be a mapping ('notebooks:' notebook → parameters), "
-                           f"not a {type(data).__name__}")
-    if not isinstance(data.get("notebooks", {}), dict):
-        raise GeolossError(f"{path}: 'notebooks' must map notebook names to parameter dicts")
-    return data
+    return read_profile(layout.params / f"{profile}.yaml")
 
 
 def profile_environment(profile: str, layout: BookLayout | None = None) -> dict[str, str]:
@@ -150,6 +127,8 @@ def check_profile(profile: str, layout: BookLayout | None = None) -> None:
     layout = layout or BookLayout.default()
     data = load_profile(profile, layout)  # exists and parses
     path = layout.params / f"{profile}.yaml"
+    if layout.params.resolve() == (layout.root / "book" / "params").resolve() and "render" in data:
+        get_profile(profile)  # its render block: one line naming the file if it is bad
     root = yaml.compose(path.read_text(encoding="utf-8"))
     entries = next((v for k, v in root.value if k.value == "notebooks"), None) if root else None
     if entries is None or not isinstance(entries, yaml.MappingNode):
@@ -417,11 +396,14 @@ def _shut_down(kernels: list[Any]) -> None:
 def execute_notebooks(
     profile: str = "book", names: list[str] | None = None, force: bool = False,
     layout: BookLayout | None = None, progress: bool = True,
+    overrides: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Execute the chapters at ``profile``; returns one row per notebook (name, seconds, status).
 
     A chapter whose :func:`execution_key` is unchanged is skipped unless ``force``. A profile's
-    ``scheduler:`` (:func:`profile_environment`) holds while they run.
+    ``scheduler:`` (:func:`profile_environment`) holds while they run. ``overrides``: parameter
+    values over the profile's, for the ``names`` chapters (each must be a parameter of every one
+    of them, of its declared type: :mod:`geoloss.chapter_params`); they enter the execution key.
     """
     layout = layout or BookLayout.default()
     check_profile(profile, layout)  # a typo stops the build before any notebook runs
@@ -430,13 +412,15 @@ def execute_notebooks(
     if unknown:
         raise GeolossError(f"unknown chapter {unknown[0]!r} (--only); the chapters are {', '.join(chapters)}")
     names = names or chapters
+    if overrides:
+        _check_overrides(profile, names, overrides, layout)
     rows = []
     # the results chapter reads the executed chapters (geoloss.verdicts.read_chapters) from here
     env = {**profile_environment(profile, layout), "GEOLOSS_CHAPTERS": str(layout.chapters)}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernels papermill starts inherit it
     try:
-        _execute_each(profile, names, force, layout, progress, rows)
+        _execute_each(profile, names, force, layout, progress, rows, overrides or {})
     finally:
         for k, v in saved.items():
             if v is None:
@@ -446,14 +430,29 @@ def execute_notebooks(
     return rows
 
 
+def _check_overrides(profile: str, names: list[str], overrides: dict[str, Any],
+                     layout: BookLayout) -> None:
+    """Each override is a parameter of each chapter, of its type (one line, before any runs)."""
+    from geoloss.chapter_params import declared, resolved_parameters
+
+    for name in names:
+        known = declared(layout.notebooks / f"{name}.ipynb")
+        for key in overrides:
+            if key not in known:
+                raise GeolossError(f"-p {key}: {name} has no parameter {key!r}; its parameters: "
+                                   f"{', '.join(known)}")
+        resolved_parameters(name, {**{k: d.default for k, d in known.items()},
+                                   **notebook_parameters(profile, name, layout), **overrides}, layout)
+
+
 def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayout,
-                  progress: bool, rows: list[dict[str, Any]]) -> None:
+                  progress: bool, rows: list[dict[str, Any]], overrides: dict[str, Any]) -> None:
     from tqdm.auto import tqdm
 
     bar = tqdm(names, desc=f"notebooks ({profile})", unit="nb", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
-        params = notebook_parameters(profile, name, layout)
+        params = {**notebook_parameters(profile, name, layout), **overrides}
         out = layout.chapters / f"{name}.ipynb"
         key = execution_key(name, params, layout)
         if _reads_chapters(layout.notebooks / f"{name}.ipynb"):
@@ -523,10 +522,10 @@ def build_html(layout: BookLayout | None = None, strict: bool = True) -> Path:
 
 
 def build(profile: str = "book", names: list[str] | None = None, force: bool = False,
-          html: bool = True) -> Path | None:
+          html: bool = True, overrides: dict[str, Any] | None = None) -> Path | None:
     """Execute every chapter at ``profile`` and build the HTML book; returns ``index.html``."""
     # progress bars on a terminal only: redrawn in a log (or a pipe), they are lines of noise
-    rows = execute_notebooks(profile, names, force, progress=sys.stderr.isatty())
+    rows = execute_notebooks(profile, names, force, progress=sys.stderr.isatty(), overrides=overrides)
     total = sum(r["seconds"] for r in rows)
     print(f"executed {sum(r['status'] == 'executed' for r in rows)} of {len(rows)} notebooks "
           f"in {total:.0f} s")
@@ -542,8 +541,29 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("book", help="execute the notebooks (papermill) and build the book",
                               description=build.__doc__)
     p.add_argument("--profile", default="book",
-                   help=f"{' | '.join(PROFILES)} or your own book/params/<name>.yaml (default: book)")
+                   help=f"{' | '.join(profile_names())} or your own book/params/<name>.yaml (default: book)")
     p.add_argument("--only", nargs="+", metavar="NOTEBOOK", help="execute only these chapters")
     p.add_argument("--force", action="store_true", help="re-execute up-to-date chapters")
     p.add_argument("--no-html", action="store_true", help="execute only, skip jupyter-book")
-    p.set_defaults(func=lambda a: build(a.profile, a.only, a.force, not a.no_html) and 0)
+    p.add_argument("-p", "--parameter", action="append", default=[], metavar="NAME=VALUE",
+                   type=_override, help="override one parameter of the --only chapters (VALUE is "
+                                        "YAML: 600, [0, 1], cpu); checked against their declared types")
+    p.set_defaults(func=lambda a: build(a.profile, a.only, a.force, not a.no_html,
+                                        _overrides(a)) and 0)
+
+
+def _override(text: str) -> tuple[str, Any]:
+    """``-p NAME=VALUE``: the name and the YAML value (a usage error if it is not one)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        return name.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not YAML ({str(err).splitlines()[0]})") from None
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any] | None:
+    if args.parameter and not args.only:
+        raise GeolossError("-p overrides the parameters of the --only chapters: name them")
+    return dict(args.parameter) or None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from geoloss.profiles import PROFILES
+from geoloss.profiles import profile_names
 from geoloss.scenes.suite import render_scene, suite_table
 
 
@@ -31,12 +31,12 @@ def add_subcommand(subparsers: Any) -> None:
     p = subparsers.add_parser("scenes", help="procedural scenes: list them, render them (7Scenes layout)")
     sub = p.add_subparsers(dest="scenes_command", metavar="ACTION")
     ls = sub.add_parser("list", help="the scene suite with the thesis' extents and train/test counts")
-    ls.add_argument("--profile", choices=list(PROFILES), default=None,
+    ls.add_argument("--profile", choices=profile_names(), default=None,
                     help="also show the counts and resolution rendered at this profile")
     ls.set_defaults(func=_cmd_list)
     r = sub.add_parser("render", help="render a scene into the step cache (prints the folder)")
     r.add_argument("scene", help="scene name (see `geoloss scenes list`)")
-    r.add_argument("--profile", choices=list(PROFILES), default="smoke")
+    r.add_argument("--profile", choices=profile_names(), default="smoke")
     r.add_argument("--seed", type=int, default=0, help="scene and trajectory seed (default 0)")
     r.add_argument("--out", default=None, help="also copy the result to this folder (replaced)")
     r.add_argument("--workers", type=int, default=None, help="render processes (default: CPU count)")

@@ -1,0 +1,144 @@
+"""One parameter path (issue 24): a chapter's first cell resolves exactly what ``geoloss book
+--profile P`` would inject, whether it is run by plain papermill, JupyterLab or the book, and
+stops at an unknown name or a wrong type with one line naming it."""
+
+from __future__ import annotations
+
+import pytest
+
+from geoloss.book import BookLayout, chapter_names, notebook_parameters
+from geoloss.chapter_params import ParameterError, check_value, declared, resolved_parameters
+
+LAYOUT = BookLayout.default()
+PROFILES = sorted(p.stem for p in LAYOUT.params.glob("*.yaml"))
+CHAPTERS = chapter_names(LAYOUT)
+
+
+def _defaults(chapter):
+    return {name: d.default for name, d in declared(LAYOUT.notebooks / f"{chapter}.ipynb").items()}
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_plain_papermill_and_the_book_resolve_the_same_parameters(chapter, profile, monkeypatch):
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    defaults = _defaults(chapter)
+    # plain papermill: the cell's defaults, then `-p profile P` alone
+    plain = resolved_parameters(chapter, {**defaults, "profile": profile}, LAYOUT)
+    # geoloss book: the defaults, then everything book/params/P.yaml gives the chapter
+    book = resolved_parameters(chapter, {**defaults, **notebook_parameters(profile, chapter, LAYOUT)}, LAYOUT)
+    assert plain == book
+    # and what the book injects is what runs (every value type-checked along the way)
+    for name, value in notebook_parameters(profile, chapter, LAYOUT).items():
+        assert plain[name] == check_value(value, declared(LAYOUT.notebooks / f"{chapter}.ipynb")[name].type)
+
+
+def test_every_chapter_declares_typed_parameters_and_resolves_them_first():
+    import json
+
+    for chapter in CHAPTERS:
+        params = declared(LAYOUT.notebooks / f"{chapter}.ipynb")
+        assert "profile" in params and all(d.annotation != "Any" for d in params.values()), chapter
+        cells = json.loads((LAYOUT.notebooks / f"{chapter}.ipynb").read_text())["cells"]
+        first = next(i for i, c in enumerate(cells) if "parameters" in c["metadata"].get("tags", []))
+        assert f"resolve(globals(), {chapter!r})" in "".join(cells[first + 1]["source"]), chapter
+
+
+def test_a_wrong_type_or_an_unknown_name_stops_the_chapter_with_one_line(monkeypatch):
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    chapter = "2.1-loss-formulations"
+    defaults = _defaults(chapter)
+    cases = {
+        "seeds": (3, "parameter seeds = 3 is not list[int]"),
+        "iterations": ("many", "parameter iterations = 'many' is not int"),
+        "frame_scale": ("0.5", "parameter frame_scale = '0.5' is not float or None"),
+    }
+    for name, (value, message) in cases.items():
+        with pytest.raises(ParameterError, match=message.replace("[", r"\[").replace("]", r"\]")) as err:
+            resolved_parameters(chapter, {**defaults, name: value}, LAYOUT)
+        assert "\n" not in str(err.value)
+    with pytest.raises(ParameterError, match="2.1-loss-formulations: no parameter 'iteratons' "
+                                             r"\(= 5\); its parameters: profile, scene"):
+        resolved_parameters(chapter, {**defaults, "iteratons": 5}, LAYOUT)
+    with pytest.raises(ParameterError, match="profile 'mine' has no book/params/mine.yaml"):
+        resolved_parameters(chapter, {**defaults, "profile": "mine"}, LAYOUT)
+
+
+def test_values_are_coerced_as_yaml_and_papermill_write_them(monkeypatch):
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    assert check_value(1, float) == 1.0 and isinstance(check_value(1, float), float)
+    assert check_value([14, 30], tuple[float, float]) == (14.0, 30.0)
+    assert check_value(None, list[str] | None) is None
+    for value, tp in ((True, int), (1.5, int), ([1, 2, 3], tuple[float, float]), ("12", list[int])):
+        with pytest.raises(TypeError):
+            check_value(value, tp)
+    # a value passed with -p that differs from the default is kept under the profile
+    out = resolved_parameters("2.1-loss-formulations",
+                              {**_defaults("2.1-loss-formulations"), "profile": "book", "iterations": 5}, LAYOUT)
+    assert out["iterations"] == 5 and out["seeds"] == [0, 1, 2]
+
+
+def test_an_interactive_run_takes_its_profile_from_the_environment(monkeypatch):
+    monkeypatch.setenv("GEOLOSS_PROFILE", "book")
+    out = resolved_parameters("2.1-loss-formulations", _defaults("2.1-loss-formulations"), LAYOUT)
+    assert out["profile"] == "book" and out["iterations"] == 600
+
+
+def test_a_copied_and_edited_profile_is_a_profile(tmp_path, monkeypatch):
+    """Issue 24: ``book/params/<name>.yaml``, a copy of smoke with one value changed, renders
+    as smoke does and runs a chapter with the changed value (executed for real: 2.0's figures)."""
+    import json
+    import os
+
+    import yaml
+
+    from geoloss import book, profiles
+
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    name = f"copy-of-smoke-{os.getpid()}"
+    path = LAYOUT.params / f"{name}.yaml"
+    data = yaml.safe_load((LAYOUT.params / "smoke.yaml").read_text())
+    data["notebooks"]["2.0-primer"] = {"view_deg": 45.0}
+    path.write_text(yaml.safe_dump(data, allow_unicode=True))
+    try:
+        assert name in profiles.profile_names()
+        copy, smoke = profiles.get_profile(name), profiles.get_profile("smoke")
+        assert copy.name == name and {**vars(copy), "name": "smoke"} == vars(smoke)
+        book.check_profile(name, LAYOUT)
+        params = book.notebook_parameters(name, "2.0-primer", LAYOUT)
+        out = tmp_path / "2.0-primer.ipynb"
+        book.execute_notebook(LAYOUT.notebooks / "2.0-primer.ipynb", out, params)
+        cells = json.loads(out.read_text())["cells"]
+        resolved = next(c for c in cells if "resolve(globals()" in "".join(c["source"]))
+        table = "".join(resolved["outputs"][0]["data"]["text/plain"])
+        assert "45.0" in table and f"'{name}'" in table
+        # a render block that is not one is one line naming the file
+        data["render"]["frame_scale"] = "a lot"
+        path.write_text(yaml.safe_dump(data, allow_unicode=True))
+        with pytest.raises(Exception, match=rf"{name}\.yaml: render: frame_scale = 'a lot' is not float"):
+            profiles.get_profile(name)
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def test_geoloss_book_overrides_one_value_checked_before_anything_runs(monkeypatch, tmp_path):
+    from geoloss import book
+    from geoloss.cli import main
+
+    ran = []
+    monkeypatch.setattr(book, "execute_notebook", lambda nb, out, params, key=None, **kw: ran.append((params, key)) or 0.0)
+    monkeypatch.setattr(book, "_stored_key", lambda path: None)
+    rows = book.execute_notebooks("smoke", ["2.0-primer"], layout=LAYOUT, progress=False,
+                                  overrides={"view_deg": 45.0})
+    assert rows[0]["status"] == "executed" and ran[0][0]["view_deg"] == 45.0
+    book.execute_notebooks("smoke", ["2.0-primer"], layout=LAYOUT, progress=False)
+    assert ran[1][1] != ran[0][1]  # the override is part of the execution key: cached apart
+    for argv, message in (
+            (["-p", "view_degs=45"], "2.0-primer has no parameter 'view_degs'"),
+            (["-p", "view_deg=wide"], "parameter view_deg = 'wide' is not float"),
+    ):
+        with pytest.raises(Exception, match=message):
+            book.execute_notebooks("smoke", ["2.0-primer"], layout=LAYOUT, progress=False,
+                                   overrides=dict([book._override(argv[1])]))
+    assert len(ran) == 2  # neither bad override ran anything
+    assert main(["book", "--profile", "smoke", "-p", "view_deg=45", "--no-html"]) != 0  # needs --only
