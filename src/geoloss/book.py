@@ -416,7 +416,8 @@ def execute_notebooks(
         _check_overrides(profile, names, overrides, layout)
     rows = []
     # the results chapter reads the executed chapters (geoloss.verdicts.read_chapters) from here
-    env = {**profile_environment(profile, layout), "GEOLOSS_CHAPTERS": str(layout.chapters)}
+    env = {**profile_environment(profile, layout), "GEOLOSS_CHAPTERS": str(layout.chapters),
+           "GEOLOSS_PROFILE": profile}  # what a chapter's parameter cell falls back to
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernels papermill starts inherit it
     try:
