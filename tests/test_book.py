@@ -91,10 +91,18 @@ def test_book_builds_html(smoke_layout):
         # MathJax comes from the book itself, not a CDN: the math renders offline
         scripts = re.findall(r'<script[^>]*src="([^"]*mathjax[^"]*)"', page, flags=re.I)
         assert all(s.startswith("../_static/mathjax/") for s in scripts), scripts
-        # (the Jupyter widgets' html-manager still comes from jsdelivr: tqdm's widget outputs)
         assert not re.search(r"""https?://[^"']*mathjax""", page, flags=re.I)
+        # nothing else from the network either: the progress bars' widgets are static text in
+        # the executed chapters, so no widget manager or require.js comes from a CDN
+        remote = re.findall(r'<(?:script|link|img|iframe)[^>]*(?:src|href)="(https?:[^"]*)"', page, flags=re.I)
+        assert not remote, (name, remote)
+        assert "widget-state+json" not in page and "widget-view+json" not in page
+        assert "tag_hide-input" in page  # the code cells are collapsed
         math_pages += bool(scripts)
     assert math_pages >= 1  # chapter 3.1 writes eq. aggstd in LaTeX
+    # 2.1's result tables keep their row labels: a reader can tell ID 0 from the mean pose
+    page = (html / "chapters" / "2.1-loss-formulations.html").read_text()
+    assert re.search(r"<th[^>]*>\s*ID 0\s*</th>", page) and re.search(r"<th[^>]*>\s*mean training pose\s*</th>", page)
     assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
     assert (html / "_static" / "mathjax" / "output" / "chtml" / "fonts" / "woff-v2" / "MathJax_Main-Regular.woff").is_file()
 

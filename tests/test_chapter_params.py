@@ -139,6 +139,23 @@ def test_geoloss_book_overrides_one_value_checked_before_anything_runs(monkeypat
     ):
         with pytest.raises(Exception, match=message):
             book.execute_notebooks("smoke", ["2.0-primer"], layout=LAYOUT, progress=False,
-                                   overrides=dict([book._override(argv[1])]))
+                                   overrides=dict([book.parse_override(argv[1])]))
     assert len(ran) == 2  # neither bad override ran anything
     assert main(["book", "--profile", "smoke", "-p", "view_deg=45", "--no-html"]) != 0  # needs --only
+
+
+def test_widget_outputs_become_their_text_and_the_widget_state_goes():
+    import nbformat
+
+    from geoloss.chapter_params import static_widgets
+
+    nb = nbformat.v4.new_notebook()
+    cell = nbformat.v4.new_code_cell("for _ in tqdm(range(3)): pass")
+    cell.outputs = [nbformat.v4.new_output("display_data", data={
+        "application/vnd.jupyter.widget-view+json": {"model_id": "abc", "version_major": 2},
+        "text/plain": "runs: 100%|██████████| 3/3"})]
+    nb.cells = [cell]
+    nb.metadata["widgets"] = {"application/vnd.jupyter.widget-state+json": {"state": {}}}
+    static_widgets(nb)
+    assert nb.cells[0].outputs[0]["data"] == {"text/plain": "runs: 100%|██████████| 3/3"}
+    assert "widgets" not in nb.metadata

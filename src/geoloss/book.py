@@ -39,6 +39,7 @@ import yaml
 # README and the tests have always called it (geoloss.book.screenshot)
 from geoloss.browser import broken_references, find_chromium, rendered_dom, screenshot  # noqa: F401
 from geoloss.cache import remove_stale_temporaries, temp_prefix
+from geoloss.chapter_params import overrides_of, parse_override, static_widgets
 from geoloss.errors import GeolossError
 from geoloss.paths import project_root
 from geoloss.profiles import get_profile, profile_names, read_profile
@@ -291,10 +292,14 @@ def execute_notebook(
         interruption.reraise()
         nb = nbformat.read(tmp, as_version=4)
         nb.metadata[_META_KEY] = {"key": key, "parameters": parameters}
+        static_widgets(nb)  # the built book must not fetch a widget manager from a CDN
         for cell in nb.cells:  # the book shows the injected values, not the notebook's defaults
             tags = cell.metadata.get("tags", [])
             if "parameters" in tags and "remove-cell" not in tags:
                 cell.metadata["tags"] = [*tags, "remove-cell"]
+            elif cell.cell_type == "code" and not {"remove-cell", "hide-input", "show-input"} & set(tags):
+                # a page reads as prose, figures and tables; the code is one click away
+                cell.metadata["tags"] = [*tags, "hide-input"]
         nbformat.write(nb, tmp)
         os.replace(tmp, output)
     except (pm.PapermillExecutionError, DeadKernelError) as err:
@@ -413,7 +418,9 @@ def execute_notebooks(
         raise GeolossError(f"unknown chapter {unknown[0]!r} (--only); the chapters are {', '.join(chapters)}")
     names = names or chapters
     if overrides:
-        _check_overrides(profile, names, overrides, layout)
+        from geoloss.chapter_params import check_overrides
+
+        check_overrides(profile, names, overrides, layout)
     rows = []
     # the results chapter reads the executed chapters (geoloss.verdicts.read_chapters) from here
     env = {**profile_environment(profile, layout), "GEOLOSS_CHAPTERS": str(layout.chapters),
@@ -429,21 +436,6 @@ def execute_notebooks(
             else:
                 os.environ[k] = v
     return rows
-
-
-def _check_overrides(profile: str, names: list[str], overrides: dict[str, Any],
-                     layout: BookLayout) -> None:
-    """Each override is a parameter of each chapter, of its type (one line, before any runs)."""
-    from geoloss.chapter_params import declared, resolved_parameters
-
-    for name in names:
-        known = declared(layout.notebooks / f"{name}.ipynb")
-        for key in overrides:
-            if key not in known:
-                raise GeolossError(f"-p {key}: {name} has no parameter {key!r}; its parameters: "
-                                   f"{', '.join(known)}")
-        resolved_parameters(name, {**{k: d.default for k, d in known.items()},
-                                   **notebook_parameters(profile, name, layout), **overrides}, layout)
 
 
 def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayout,
@@ -547,24 +539,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="re-execute up-to-date chapters")
     p.add_argument("--no-html", action="store_true", help="execute only, skip jupyter-book")
     p.add_argument("-p", "--parameter", action="append", default=[], metavar="NAME=VALUE",
-                   type=_override, help="override one parameter of the --only chapters (VALUE is "
+                   type=parse_override, help="override one parameter of the --only chapters (VALUE is "
                                         "YAML: 600, [0, 1], cpu); checked against their declared types")
     p.set_defaults(func=lambda a: build(a.profile, a.only, a.force, not a.no_html,
-                                        _overrides(a)) and 0)
-
-
-def _override(text: str) -> tuple[str, Any]:
-    """``-p NAME=VALUE``: the name and the YAML value (a usage error if it is not one)."""
-    name, sep, value = text.partition("=")
-    if not sep or not name.strip().isidentifier():
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
-    try:
-        return name.strip(), yaml.safe_load(value)
-    except yaml.YAMLError as err:
-        raise argparse.ArgumentTypeError(f"{text!r}: the value is not YAML ({str(err).splitlines()[0]})") from None
-
-
-def _overrides(args: argparse.Namespace) -> dict[str, Any] | None:
-    if args.parameter and not args.only:
-        raise GeolossError("-p overrides the parameters of the --only chapters: name them")
-    return dict(args.parameter) or None
+                                        overrides_of(a.parameter, a.only)) and 0)

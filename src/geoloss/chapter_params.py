@@ -34,8 +34,8 @@ from typing import Any
 
 from geoloss.errors import GeolossError
 
-__all__ = ["Declared", "ParameterError", "check_value", "declared", "parameters_table", "resolve",
-           "resolved_parameters"]
+__all__ = ["Declared", "ParameterError", "check_overrides", "check_value", "declared", "overrides_of",
+           "parameters_table", "parse_override", "resolve", "resolved_parameters", "static_widgets"]
 
 #: names an IPython kernel defines before the first cell, which are not parameters
 _KERNEL_NAMES = {"In", "Out", "get_ipython", "exit", "quit", "open"}
@@ -248,3 +248,60 @@ def parameters_table(values: Mapping[str, Any]) -> Any:
 
     return pd.DataFrame({"value": [repr(v) if isinstance(v, str) else str(v) for v in values.values()]},
                         index=pd.Index(list(values), name="parameter"))
+
+
+def check_overrides(profile: str, names: list[str], overrides: Mapping[str, Any], layout: Any) -> None:
+    """``geoloss book -p``: each override is a parameter of each chapter ``names``, of its type
+    (one line, before anything runs). ``layout``: the book's (``.notebooks``, ``.params``)."""
+    from geoloss.profiles import read_profile
+
+    for name in names:
+        known = declared(layout.notebooks / f"{name}.ipynb")
+        for key in overrides:
+            if key not in known:
+                raise ParameterError(f"-p {key}: {name} has no parameter {key!r}; its parameters: "
+                                     f"{', '.join(known)}")
+        entry = (read_profile(layout.params / f"{profile}.yaml").get("notebooks") or {}).get(name) or {}
+        resolved_parameters(name, {**{k: d.default for k, d in known.items()}, **entry,
+                                   "profile": profile, **overrides}, layout)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``-p NAME=VALUE``: the name and the YAML value (an argparse usage error if not one)."""
+    import argparse
+
+    import yaml
+
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    try:
+        return name.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not YAML ({str(err).splitlines()[0]})") from None
+
+
+def overrides_of(pairs: list[tuple[str, Any]], only: list[str] | None) -> dict[str, Any] | None:
+    """The ``-p`` pairs as a dict; they need ``--only`` chapters to apply to."""
+    if pairs and not only:
+        raise GeolossError("-p overrides the parameters of the --only chapters: name them")
+    return dict(pairs) or None
+
+
+#: a progress bar's widget view in an executed notebook (its text fallback stays)
+_WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+def static_widgets(nb: Any) -> Any:
+    """An executed notebook with its widget outputs as their text (a progress bar's last state)
+    and no widget state: the HTML book then loads no widget manager (from a CDN) and reads
+    offline. Returns ``nb``, changed in place."""
+    for cell in nb.get("cells", []):
+        for out in cell.get("outputs", []):
+            data = out.get("data")
+            if data and _WIDGET_VIEW in data:
+                data.pop(_WIDGET_VIEW)
+                if not data:
+                    data["text/plain"] = ""
+    nb.get("metadata", {}).pop("widgets", None)
+    return nb
