@@ -159,3 +159,18 @@ def test_widget_outputs_become_their_text_and_the_widget_state_goes():
     static_widgets(nb)
     assert nb.cells[0].outputs[0]["data"] == {"text/plain": "runs: 100%|██████████| 3/3"}
     assert "widgets" not in nb.metadata
+
+
+EXPERIMENTS = [c for c in CHAPTERS if c[0].isdigit()]
+
+
+@pytest.mark.parametrize("chapter", EXPERIMENTS)
+def test_every_experiment_chapter_has_exercises_with_collapsed_solutions(chapter):
+    import json
+    import re
+
+    cells = json.loads((LAYOUT.notebooks / f"{chapter}.ipynb").read_text())["cells"]
+    text = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")
+    asked = len(re.findall(r"^\d+\. \*\*|^\*Exercise\.\*", text, flags=re.M))
+    solved = len(re.findall(r"```\{admonition\} Solution\n:class: dropdown", text))
+    assert asked >= 2 and solved >= asked, (chapter, asked, solved)
