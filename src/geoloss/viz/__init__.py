@@ -18,6 +18,7 @@ from geoloss import evaluate, geometry, photogrammetry
 from geoloss.errors import GeolossError
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes import build_scene, floor_plan
+from geoloss.viz.diagrams import plot_epipolar, plot_pipeline, plot_turtlebot_dof
 from geoloss.viz.losses import (
     plot_beta_tradeoff,
     plot_iteration_curve,
@@ -48,6 +49,7 @@ __all__ = [
     "plot_cumulative_errors",
     "plot_cumulative_errors_pair",
     "plot_cumulative_grid",
+    "plot_epipolar",
     "plot_learning_curves",
     "plot_uncertainty",
     "plot_frames",
@@ -56,11 +58,13 @@ __all__ = [
     "plot_loss_balance",
     "plot_loss_geometry",
     "plot_loss_pull",
+    "plot_pipeline",
     "plot_refinement_tradeoff",
     "plot_sfm_cloud",
     "plot_sfm_clouds",
     "plot_sfm_timing",
     "plot_sift_keypoints",
+    "plot_turtlebot_dof",
     # geoloss.viz.navigation
     "animate_episode",
     "plot_amcl_traces",
