@@ -24,6 +24,9 @@ parts:
       - file: chapters/0.4-amcl-baseline
       - file: chapters/3.1-simple-paths
       - file: chapters/3.2-compound-paths
+  - caption: Your own room
+    chapters:
+      - file: chapters/your-own-room
   - caption: Results
     chapters:
       - file: chapters/results

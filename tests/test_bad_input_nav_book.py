@@ -241,6 +241,7 @@ def test_an_interrupted_runs_teardown_is_quiet_and_not_cut_short(caplog):
         await asyncio.sleep(0.4)
         finished.append(True)
 
+    before = signal.getsignal(signal.SIGINT)  # Python's default, or SIG_IGN under nohup / `&`
     try:
         with pytest.raises(KeyboardInterrupt):
             interruption = book._Interruption()
@@ -256,7 +257,7 @@ def test_an_interrupted_runs_teardown_is_quiet_and_not_cut_short(caplog):
         loop.close()
     assert finished == [True]
     assert [r.getMessage() for r in caplog.records if r.name in ("asyncio", "papermill")] == []
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
 
 
 def _import_interrupted():

@@ -78,3 +78,4 @@ notebooks:
   0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600}
   3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600}
   3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600}
+  your-own-room: {n_sequences: 5, frames: 30, camera_scale: 0.25, iterations: 600}

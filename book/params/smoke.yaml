@@ -24,3 +24,4 @@ notebooks:
   0.4-amcl-baseline: {}   # the notebooks' defaults: 3 frames/s, 160×120, 10 iterations, one task
   3.1-simple-paths: {}
   3.2-compound-paths: {}
+  your-own-room: {}   # three rendered walks of 15 frames, 40 iterations
