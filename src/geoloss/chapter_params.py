@@ -58,13 +58,35 @@ class Declared:
         return _evaluate(self.annotation)
 
 
+_NAMES: dict[str, Any] = {"int": int, "float": float, "str": str, "bool": bool, "list": list, "dict": dict,
+                          "tuple": tuple, "None": None, "Any": Any}
+
+
 def _evaluate(annotation: str) -> Any:
-    names = {"int": int, "float": float, "str": str, "bool": bool, "list": list, "dict": dict,
-             "tuple": tuple, "None": None, "Any": Any}
+    """The type an annotation writes (``list[int] | None``), read from its syntax tree — never
+    evaluated: a notebook is the user's text."""
+
+    def build(node: ast.expr) -> Any:
+        if isinstance(node, ast.Name) and node.id in _NAMES:
+            return _NAMES[node.id]
+        if isinstance(node, ast.Constant) and node.value is None:
+            return None
+        if isinstance(node, ast.Constant) and node.value is Ellipsis:
+            return Ellipsis
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitOr):
+            left, right = build(node.left), build(node.right)
+            return typing.Union[left, type(None) if right is None else right]  # noqa: UP007 - built at run time
+        if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id in ("list", "dict", "tuple"):
+            inner = node.slice.elts if isinstance(node.slice, ast.Tuple) else [node.slice]
+            args = tuple(build(e) for e in inner)
+            return _NAMES[node.value.id][args if len(args) > 1 else args[0]]
+        raise GeolossError(f"cannot read the annotation {annotation!r} (use int, float, str, bool, "
+                           "list[...], dict[...], tuple[...], X | None)")
+
     try:
-        return eval(annotation, {"__builtins__": {}}, names)  # noqa: S307 - the notebook's own annotation
-    except Exception as err:  # noqa: BLE001 - any failure is a bad annotation
-        raise GeolossError(f"cannot read the annotation {annotation!r} ({err})") from None
+        return build(ast.parse(annotation, mode="eval").body)
+    except SyntaxError:
+        raise GeolossError(f"cannot read the annotation {annotation!r}") from None
 
 
 def _parameters_cell(notebook: Path) -> str:
@@ -90,12 +112,22 @@ def declared(notebook: str | Path) -> dict[str, Declared]:
     return out
 
 
+_ARITHMETIC = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b,
+               ast.Div: lambda a, b: a / b}
+
+
 def _literal(node: ast.expr) -> Any:
-    """A default's value: a literal, or simple arithmetic of literals (``1 / 6``)."""
+    """A default's value: a literal, or arithmetic of number literals (``1 / 6``) — computed
+    from the syntax tree, never evaluated."""
+    if isinstance(node, ast.BinOp) and type(node.op) in _ARITHMETIC:
+        left, right = _literal(node.left), _literal(node.right)
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (left, right)):
+            return _ARITHMETIC[type(node.op)](left, right)
+        raise GeolossError("a parameter's default must be a literal or arithmetic of numbers")
     try:
         return ast.literal_eval(node)
     except ValueError:
-        return eval(compile(ast.Expression(node), "<parameters>", "eval"), {"__builtins__": {}})  # noqa: S307
+        raise GeolossError("a parameter's default must be a literal or arithmetic of numbers") from None
 
 
 def _type_of(value: Any) -> str:
