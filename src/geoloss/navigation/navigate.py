@@ -127,30 +127,19 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     follower, replans = None, 0
     t, steps = 0.0, 0
     trace_t, trace_truth, trace_belief = [0.0], [robot.pose.copy()], [belief.copy()]
-    while t < localise_first and not getattr(localiser, "localised", True):
-        previous = robot.pose.copy()
-        robot.step(0.0, search_turn, dt)
-        t += dt
-        steps += 1
-        if steps % camera_every == 0:
-            frame = kinect.view(robot.pose, previous)
-            belief = localiser.update(robot.odometry.copy(), frame, robot.pose.copy())
-        else:
-            belief = _compose(belief, *relative_motion(last_odometry, robot.odometry))
-        last_odometry = robot.odometry.copy()
-        trace_t.append(t)
-        trace_truth.append(robot.pose.copy())
-        trace_belief.append(belief.copy())
     while t < max_time and robot.collisions < max_collisions and math.dist(belief[:2], goal) > stop_radius:
-        if follower is None or follower.distance_ahead(belief) > replan_distance:
-            try:
-                path = smooth(plan_map, plan(plan_map, nearest_free(plan_map, belief[:2]),
-                                             nearest_free(plan_map, goal)))
-            except NoPath:
-                break
-            follower = PathFollower(np.vstack([belief[:2], path[1:]]) if len(path) > 1 else path)
-            replans += 1
-        v, w = follower.command(belief)
+        if t < localise_first and not getattr(localiser, "localised", True):
+            v, w = 0.0, search_turn  # turn on the spot until the localiser is localised
+        else:
+            if follower is None or follower.distance_ahead(belief) > replan_distance:
+                try:
+                    path = smooth(plan_map, plan(plan_map, nearest_free(plan_map, belief[:2]),
+                                                 nearest_free(plan_map, goal)))
+                except NoPath:
+                    break
+                follower = PathFollower(np.vstack([belief[:2], path[1:]]) if len(path) > 1 else path)
+                replans += 1
+            v, w = follower.command(belief)
         previous = robot.pose.copy()
         robot.step(v, w, dt)
         t += dt
