@@ -143,6 +143,29 @@ def test_math_renders_offline_in_a_browser(built_book):
 
 
 @pytest.mark.book
+def test_no_page_of_the_book_requests_anything_from_the_network(built_book):
+    """Every page of the built book, loaded in headless Chromium with its scripts run, asks the
+    network for nothing (Chromium's net log records each request, even a failed one): the book
+    reads offline, widgets, MathJax and search included."""
+    pages = [p for p in sorted(built_book.html.rglob("*.html")) if "_static" not in p.parts]
+    assert len(pages) >= len(book.chapter_names(built_book))
+    requests = {str(p.relative_to(built_book.html)): book.network_requests(p) for p in pages}
+    assert not any(requests.values()), {page: urls for page, urls in requests.items() if urls}
+
+
+def test_network_requests_records_what_a_page_fetches(tmp_path):
+    """The request log is not vacuous: a page with a CDN script, a remote stylesheet and a
+    ``fetch`` shows all three; its local image is not a network request."""
+    page = tmp_path / "p.html"
+    page.write_text('<html><head><script src="https://cdn.example.org/x.js"></script>'
+                    '<link rel="stylesheet" href="http://example.com/a.css"></head><body>'
+                    '<img src="local.png"><script>fetch("https://api.example.net/q").catch(() => 0)</script>'
+                    "</body></html>")
+    assert sorted(book.network_requests(page)) == ["http://example.com/a.css", "https://api.example.net/q",
+                                                   "https://cdn.example.org/x.js"]
+
+
+@pytest.mark.book
 def test_every_link_image_and_table_of_the_book_resolves(built_book):
     assert book.broken_references(built_book.html) == []
     for name in book.chapter_names(built_book):

@@ -174,3 +174,37 @@ def test_every_experiment_chapter_has_exercises_with_collapsed_solutions(chapter
     asked = len(re.findall(r"^\d+\. \*\*|^\*Exercise\.\*", text, flags=re.M))
     solved = len(re.findall(r"```\{admonition\} Solution\n:class: dropdown", text))
     assert asked >= 2 and solved >= asked, (chapter, asked, solved)
+
+
+def _solution_checks() -> list[tuple[str, int, str]]:
+    import json
+
+    found = []
+    for chapter in EXPERIMENTS + ["2.0-primer"]:
+        cells = json.loads((LAYOUT.notebooks / f"{chapter}.ipynb").read_text())["cells"]
+        for i, cell in enumerate(cells):
+            if "solution-check" in cell.get("metadata", {}).get("tags", []):
+                found.append((chapter, i, "".join(cell["source"])))
+    return found
+
+
+def test_solutions_that_are_code_have_check_cells_folded_after_them():
+    """A derivation or count whose solution can be computed is checked by a code cell (tagged
+    ``solution-check``, folded by ``hide-cell``) right after the exercise it checks."""
+    import json
+
+    checks = _solution_checks()
+    assert {c for c, _, _ in checks} >= {"2.0-primer", "2.1-loss-formulations", "3.1-simple-paths"}
+    for chapter, i, source in checks:
+        cells = json.loads((LAYOUT.notebooks / f"{chapter}.ipynb").read_text())["cells"]
+        before = "".join(cells[i - 1]["source"])
+        assert cells[i - 1]["cell_type"] == "markdown" and "{admonition} Solution" in before, (chapter, i)
+        assert "hide-cell" in cells[i]["metadata"]["tags"] and source.startswith("# Check of the solution")
+        assert "assert " in source  # a check that can fail, not a printout
+
+
+@pytest.mark.parametrize("chapter,index,source", _solution_checks(), ids=lambda x: str(x)[:24])
+def test_a_solution_check_cell_passes_on_its_own(chapter, index, source):
+    """Each check runs in a fresh namespace (it imports what it uses), so a reader can run it
+    alone in JupyterLab; the book's smoke build runs it again in place."""
+    exec(compile(source, f"{chapter}.ipynb cell {index}", "exec"), {"__name__": "__check__"})

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -13,6 +14,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+
+from geoloss import book
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,6 +47,11 @@ def test_make_lab_serves_the_notebooks_with_the_projects_kernel():
                     raise
                 time.sleep(1)
         assert "JupyterLab" in page
+        # a real browser load: headless Chromium runs JupyterLab's scripts, which draw the lab's
+        # shell and its file browser listing the chapters
+        dom = book.rendered_dom(f"{base}/lab")
+        assert "jp-LabShell" in dom
+        assert re.search(r"jp-DirListing-itemText[^>]*>\s*<span>2\.1-loss-formulations\.ipynb", dom), dom[-2000:]
         listing = json.loads(urllib.request.urlopen(f"{base}/api/contents", timeout=10).read())
         names = {item["name"] for item in listing["content"]}
         assert "2.1-loss-formulations.ipynb" in names  # the notebook dir is notebooks/

@@ -37,7 +37,13 @@ import yaml
 
 # the book as a reader's browser sees it lives in geoloss.browser; re-exported here, where the
 # README and the tests have always called it (geoloss.book.screenshot)
-from geoloss.browser import broken_references, find_chromium, rendered_dom, screenshot  # noqa: F401
+from geoloss.browser import (  # noqa: F401
+    broken_references,
+    find_chromium,
+    network_requests,
+    rendered_dom,
+    screenshot,
+)
 from geoloss.cache import remove_stale_temporaries, temp_prefix
 from geoloss.chapter_params import overrides_of, parse_override, static_widgets
 from geoloss.errors import GeolossError
@@ -297,7 +303,7 @@ def execute_notebook(
             tags = cell.metadata.get("tags", [])
             if "parameters" in tags and "remove-cell" not in tags:
                 cell.metadata["tags"] = [*tags, "remove-cell"]
-            elif cell.cell_type == "code" and not {"remove-cell", "hide-input", "show-input"} & set(tags):
+            elif cell.cell_type == "code" and not {"remove-cell", "hide-input", "hide-cell", "show-input"} & set(tags):
                 # a page reads as prose, figures and tables; the code is one click away
                 cell.metadata["tags"] = [*tags, "hide-input"]
         nbformat.write(nb, tmp)

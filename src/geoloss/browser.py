@@ -1,7 +1,8 @@
 """The built book as a reader's browser sees it: headless Chromium, its network cut off.
 
 :func:`screenshot` and :func:`rendered_dom` render a page offline (anything it would fetch from
-the network fails), :func:`broken_references` finds every local link, image and script of the
+the network fails), :func:`network_requests` records every request a page makes to the network
+(Chromium's own net log), :func:`broken_references` finds every local link, image and script of the
 built book that does not resolve. ``make test`` installs Debian's ``chromium`` for them.
 """
 
@@ -13,12 +14,14 @@ from pathlib import Path
 
 from geoloss.errors import GeolossError
 
-__all__ = ["broken_references", "find_chromium", "rendered_dom", "screenshot"]
+__all__ = ["broken_references", "find_chromium", "network_requests", "rendered_dom", "screenshot"]
 
 #: Chromium's headless flags: software rendering, no sandbox (CI runs as root) and an unreachable
 #: proxy, so that anything a page would fetch from the network fails: what renders is offline
 _CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                   "--proxy-server=127.0.0.1:9", "--virtual-time-budget=20000")
+                   "--proxy-server=127.0.0.1:9", "--virtual-time-budget=20000",
+                   "--disable-background-networking", "--disable-component-update", "--no-first-run",
+                   "--disable-sync")
 
 
 def find_chromium() -> str:
@@ -58,12 +61,47 @@ def screenshot(page: str | Path, png: str | Path, size: tuple[int, int] = (1280,
 
 def rendered_dom(page: str | Path) -> str:
     """The DOM of ``page`` after its scripts ran (MathJax typeset), as headless Chromium sees it
-    offline."""
-    page = Path(page).resolve()
-    result = _chromium("--dump-dom", page.as_uri())
+    offline. ``page`` is a file or a ``http://127.0.0.1:…`` URL (a local server, e.g. JupyterLab:
+    Chromium reaches the loopback past its unreachable proxy)."""
+    is_url = str(page).startswith(("http://", "https://"))
+    page = str(page) if is_url else Path(page).resolve()
+    result = _chromium("--dump-dom", page if is_url else page.as_uri())
     if result.returncode != 0 or "<html" not in result.stdout:
         raise GeolossError(f"{page}: Chromium could not render it ({result.stderr.strip()[-300:]})")
     return result.stdout
+
+
+def network_requests(page: str | Path) -> list[str]:
+    """Every URL the ``page`` asked the network for while it loaded and its scripts ran (offline:
+    each request fails, but Chromium's net log records it). Local files and ``data:`` URIs are
+    not network requests; the browser's own background requests (initiator "not an origin") are
+    left out, so an empty list means the page reads fully offline."""
+    import json
+    import tempfile
+
+    page = Path(page).resolve()
+    if not page.is_file():
+        raise GeolossError(f"{page}: no such page (build the book first: geoloss book)")
+    with tempfile.TemporaryDirectory(prefix="geoloss-netlog-") as tmp:
+        log = Path(tmp) / "net.json"
+        result = _chromium(f"--log-net-log={log}", f"--user-data-dir={Path(tmp) / 'profile'}",
+                           "--dump-dom", page.as_uri())
+        if result.returncode != 0 or not log.is_file():
+            raise GeolossError(f"{page}: Chromium could not render it ({result.stderr.strip()[-300:]})")
+        text = log.read_text(errors="replace").rstrip().rstrip(",")
+        # a net log cut short (Chromium killed at exit) lacks its closing brackets
+        netlog = json.loads(text if text.endswith("}") and text.count("[") == text.count("]") else text + "]}")
+    start_job = netlog["constants"]["logEventTypes"]["URL_REQUEST_START_JOB"]
+    urls: list[str] = []
+    for event in netlog["events"]:
+        params = event.get("params") or {}
+        if event.get("type") != start_job or "url" not in params:
+            continue
+        if params.get("initiator") == "not an origin" or params["url"].split(":", 1)[0] in ("file", "data", "blob"):
+            continue
+        if params["url"] not in urls:
+            urls.append(params["url"])
+    return urls
 
 
 def broken_references(html_dir: str | Path) -> list[str]:
