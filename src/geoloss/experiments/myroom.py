@@ -24,7 +24,8 @@ from geoloss.config import RunConfig
 from geoloss.errors import DataError
 from geoloss.paths import cache_root
 
-__all__ = ["RoomRun", "dataset_summary", "input_videos", "reconstruct", "train_and_evaluate", "training_set"]
+__all__ = ["RoomRun", "dataset_summary", "input_videos", "label_check", "label_sentence", "reconstruct",
+           "train_and_evaluate", "training_set"]
 
 
 def input_videos(videos: list[str] | None, scene: str = "uwa_lab_rich", n_sequences: int = 3,
@@ -46,11 +47,15 @@ def input_videos(videos: list[str] | None, scene: str = "uwa_lab_rich", n_sequen
 
 @dataclass(frozen=True)
 class RoomRun:
-    """A reconstruction of the walks: the frames' folder, the SfM run's folder, its statistics."""
+    """A reconstruction of the walks: the frames' folder, the SfM run's folder (and the mapper
+    that made it), its statistics."""
 
     walks: tuple[Path, ...]
     images: Path
     sfm_dir: Path
+    mapper: str = "global"
+    every: int = 1
+    matcher: str = "sequential"
 
     def stats(self) -> Any:
         from geoloss.photogrammetry.stats import SfmStats
@@ -87,13 +92,80 @@ def reconstruct(walks: list[Path], every: int = 1, matcher: str = "sequential",
 
         options = replace(options, camera=capture_camera(capture).colmap_params())
     sfm_dir = sfm_reconstruct(images, options, name=f"myroom-{key}", on_failure="record")
-    return RoomRun(tuple(walks), images, sfm_dir)
+    return RoomRun(tuple(walks), images, sfm_dir, mapper, every, matcher)
 
 
 def _capture_of(walks: tuple[Path, ...]) -> Path | None:
     """The rendered capture the walks come from (their folders' parent), if they are rendered."""
     root = walks[0].parent.parent
     return root if (root / "camera.json").is_file() else None
+
+
+def _truth_by_frame(run: RoomRun) -> pd.DataFrame | None:
+    """The true pose of every extracted frame, indexed by its SfM image name
+    (``seq-01-video/frame-000000.png``), for rendered walks; ``None`` for a reader's videos.
+
+    A frames folder is matched to its walk by the video's SHA-256 (``frames.json``), a frame to
+    the rendered frame it was decoded from by ``frames.csv``'s source index."""
+    capture = _capture_of(run.walks)
+    if capture is None:
+        return None
+    from geoloss.scenes.capture import read_ground_truth
+
+    truth = read_ground_truth(capture)
+    by_sha = {hashlib.sha256(w.read_bytes()).hexdigest(): w for w in run.walks}
+    rows = {}
+    for folder in sorted(d for d in run.images.iterdir() if (d / "frames.json").is_file()):
+        walk = by_sha.get(json.loads((folder / "frames.json").read_text()).get("sha256"))
+        if walk is None:
+            continue
+        for frame in pd.read_csv(folder / "frames.csv").itertuples():
+            rows[f"{folder.name}/{frame.image}"] = truth.loc[f"{walk.parent.name}/frame-{frame.source_frame:06d}.png"]
+    return pd.DataFrame.from_dict(rows, orient="index") if rows else None
+
+
+def label_check(run: RoomRun, compare_with: str | None = None) -> pd.DataFrame | None:
+    """For rendered walks: how far the SfM labels are from the truth after the best Sim(3)
+    (:func:`~geoloss.photogrammetry.label_accuracy`: position in cm and rotation in °, medians
+    over the registered frames; the share of all frames within 5 cm and 2°), per walk and over
+    all walks; with ``compare_with`` (a mapper) also for the same frames mapped by it (cached).
+    ``None`` for a reader's videos: there is no truth to compare with."""
+    from geoloss.photogrammetry import label_accuracy
+    from geoloss.photogrammetry.export import load_model
+
+    truth = _truth_by_frame(run)
+    if truth is None:
+        return None
+    runs = [run]
+    if compare_with is not None and compare_with != run.mapper:
+        runs.append(reconstruct(list(run.walks), run.every, run.matcher, compare_with))
+    rows = []
+    for r in runs:
+        if r.stats().n_models == 0:
+            continue
+        errors = label_accuracy(load_model(r.sfm_dir), truth)
+        errors["walk"] = errors["image"].str.split("/").str[0]
+        for walk, group in [*errors.groupby("walk"), ("all walks", errors)]:
+            reg = group[group["registered"]]
+            good = (group["position_error_m"] <= 0.05) & (group["rotation_error_deg"] <= 2.0)
+            rows.append({"mapper": r.mapper, "walk": walk, "registered": f"{len(reg)}/{len(group)}",
+                         "median position cm": 100 * float(reg["position_error_m"].median()) if len(reg) else np.nan,
+                         "median rotation °": float(reg["rotation_error_deg"].median()) if len(reg) else np.nan,
+                         "within 5 cm & 2°": float(good.mean())})
+    return pd.DataFrame(rows).set_index(["mapper", "walk"])
+
+
+def label_sentence(check: pd.DataFrame | None) -> str:
+    """One generated sentence on the label check (markdown)."""
+    if check is None:
+        return ("These are your videos: there is no true pose to check the labels against; the "
+                "network's test errors below are against the SfM labels of the last walk.")
+    parts = [f"{mapper} mapper: registered {row['registered']}, labels a median "
+             f"{row['median position cm']:.3g} cm / {row['median rotation °']:.2g}° from the truth, "
+             f"{row['within 5 cm & 2°']:.0%} within 5 cm and 2°"
+             for (mapper, walk), row in check.iterrows() if walk == "all walks"]
+    return ("Over all walks, after the best similarity to the true poses — " + "; ".join(parts) +
+            ". A network trained on these labels cannot be more accurate than they are.")
 
 
 def training_set(run: RoomRun, camera_height: float | None = None) -> Path:
