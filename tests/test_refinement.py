@@ -166,6 +166,18 @@ def test_chapter_refinement_is_cached_and_tabulated(chess, tmp_path, monkeypatch
     table = rf.refinement_table(frames, {"match": rounds})
     assert table.loc["match", "position cut (×)"] > 5 and table.loc["match", "worse (%)"] == 0
     assert "met" in rf.goal_verdict(table)
+    # against a reconstruction (a small scan's Poisson mesh): a step of its own, not the true
+    # scene's answer; the refiner renders the mesh
+    from geoloss.scenes.lidar import Mesh
+
+    scanned = rf.scanned_model(stations=2, face_px=48, photo_px=96, depth=6)
+    assert isinstance(rf._refiner(folder, options, scanned).scene, Mesh)
+    against = rf.refine(folder, frames, options, workers=1, progress=False, model=scanned)
+    assert len(against) == len(rounds)
+    assert {d.name.split("-")[0:3] == ["chess", "match", "poisson"] for d in (tmp_path / "cache" / "refinements").iterdir()} == {True, False}
+    both = rf.refinement_table(frames, {"match, true scene (ID 0)": rounds, "match, mesh (ID 0)": against},
+                               network="network (ID 0)")
+    assert "% of the queries within 5 cm" in rf.reconstruction_sentence(both, "match, true scene", "match, mesh")
 
     def boom(*args, **kwargs):
         raise AssertionError("refined again instead of read from the cache")

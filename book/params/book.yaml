@@ -52,6 +52,10 @@ notebooks:
     frame_scale: 0.25
     iterations: 600
     max_queries: 100
+    scan_stations: 6
+    scan_face_px: 160
+    scan_photo_px: 480
+    mesh_depth: 8
     sweep_queries: 30
     sweep_candidates: [8, 16, 32, 64]
     sweep_widths: [160, 320]

@@ -34,6 +34,10 @@ notebooks:
     training: thesis
     iterations: 30000
     max_queries: null
+    scan_stations: 6
+    scan_face_px: 160
+    scan_photo_px: 480
+    mesh_depth: 8
     sweep_queries: 100
     sweep_candidates: [8, 16, 32, 64, 128]
     sweep_widths: [160, 320, 640]

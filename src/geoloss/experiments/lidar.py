@@ -27,7 +27,7 @@ from geoloss.scenes import lidar, suite
 from geoloss.verdicts import Verdict
 
 __all__ = ["PHOTOREAL", "THESIS_PIPELINE", "Source", "THESIS_LIDAR", "sources", "cloud_preview", "factor_table", "factor_verdict",
-           "gap_verdict", "source_dataset", "source_table", "structure_verdict"]
+           "gap_verdict", "reconstruction_mesh", "source_dataset", "source_table", "structure_verdict"]
 
 _VERSION = 1
 #: the thesis' result (line 539): LessMore trained on the mesh renders, tested on real images
@@ -77,6 +77,12 @@ def _scan(scene_name: str, options: lidar.ScanOptions) -> lidar.Scan:
 @functools.lru_cache(maxsize=4)
 def _mesh(scene_name: str, options: lidar.ScanOptions, depth: int) -> lidar.Mesh:
     return lidar.poisson_mesh(_scan(scene_name, options), depth=depth)
+
+
+def reconstruction_mesh(scene_name: str, scan: lidar.ScanOptions, depth: int) -> lidar.Mesh:
+    """The Poisson mesh (octree ``depth``, scan colours) of suite scene ``scene_name`` scanned
+    with ``scan``: the model a refiner renders in place of the true scene (kept in memory)."""
+    return _mesh(scene_name, scan, depth)
 
 
 def _link(src: Path, dst: Path) -> None:

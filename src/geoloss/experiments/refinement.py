@@ -27,8 +27,9 @@ from geoloss.experiments import runs
 from geoloss.refinement import RefineOptions, Refiner
 from geoloss.verdicts import Verdict
 
-__all__ = ["GOAL_FACTOR", "GOAL_SECONDS", "final_round", "goal_verdict", "network_estimates",
-           "refine", "refinement_table", "refinement_verdict", "round_curves", "search_verdict", "sweep", "truth_scores", "views"]
+__all__ = ["GOAL_FACTOR", "GOAL_SECONDS", "final_round", "goal_verdict", "network_estimates", "reconstruction_sentence",
+           "refine", "refinement_table", "refinement_verdict", "round_curves", "scanned_model", "search_verdict", "sweep",
+           "truth_scores", "views"]
 
 _VERSION = 1
 #: the issue's goal: medians cut ≥ 5× at ≤ 1 s a query on this 2-core machine
@@ -79,20 +80,44 @@ def _estimates_key(frames: pd.DataFrame) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def scanned_model(stations: int = 6, face_px: int = 160, photo_px: int = 480, depth: int = 8) -> Any:
+    """The reconstruction a robot could have instead of the true scene: the Poisson mesh (octree
+    ``depth``) of a laser scan from ``stations`` stations with the scan's colours — chapter 0.1's
+    pipeline (:class:`geoloss.experiments.lidar.Source`), for :func:`refine`'s ``model``."""
+    from geoloss.experiments.lidar import Source
+    from geoloss.scenes.lidar import ScanOptions
+
+    return Source(surface="poisson", colour="points", depth=depth,
+                  scan=ScanOptions(stations=stations, face_px=face_px, photo_px=photo_px))
+
+
+def _refiner(dataset: str | Path, options: RefineOptions, model: Any | None) -> Refiner:
+    refiner = Refiner.from_dataset(dataset, options)
+    if model is None:
+        return refiner
+    from geoloss.experiments.lidar import reconstruction_mesh
+
+    scene_name = json.loads((Path(dataset) / "scene.json").read_text())["scene"]
+    return Refiner(reconstruction_mesh(scene_name, model.scan, model.depth), refiner.camera, options)
+
+
 def refine(dataset: str | Path, frames: pd.DataFrame, options: RefineOptions | None = None,
-           workers: int = 2, progress: bool = True) -> pd.DataFrame:
+           workers: int = 2, progress: bool = True, model: Any | None = None) -> pd.DataFrame:
     """Refine every query of ``frames`` (:func:`network_estimates`) against the scene of the suite
-    dataset ``dataset`` (cached). One row per query and round (round 0: the network's estimate):
-    the pose kept, ``score``, ``accepted``, ``renders``, ``seconds`` (cumulative, one core), and
-    the errors against the ground truth. ``workers`` processes share the queries."""
+    dataset ``dataset`` (cached) — or, with ``model`` (:func:`scanned_model`), against a
+    reconstruction of it. One row per query and round (round 0: the network's estimate): the
+    pose kept, ``score``, ``accepted``, ``renders``, ``seconds`` (cumulative, one core), and the
+    errors against the ground truth. ``workers`` processes share the queries."""
     from tqdm.auto import tqdm
 
     options = options or RefineOptions()
     key = {"options": asdict(options), "estimates": _estimates_key(frames), "version": _VERSION,
            "scene": file_fingerprint(Path(dataset) / "scene.json") if (Path(dataset) / "scene.json").is_file() else None}
+    if model is not None:  # the true scene's runs keep their old keys
+        key["model"] = asdict(model)
 
     def build(folder: Path) -> None:
-        refiner = Refiner.from_dataset(dataset, options)
+        refiner = _refiner(dataset, options, model)
         jobs = [(i, r.image, np.array([r.px_hat, r.py_hat, r.pz_hat]),
                  np.array([r.qw_hat, r.qx_hat, r.qy_hat, r.qz_hat])) for i, r in enumerate(frames.itertuples())]
         bar = tqdm(total=len(jobs), desc=f"refine ({options.method})", unit="query", disable=not progress)
@@ -114,7 +139,7 @@ def refine(dataset: str | Path, frames: pd.DataFrame, options: RefineOptions | N
         pd.DataFrame(rows).to_csv(folder / "rounds.csv", index=False)
         (folder / "options.json").write_text(json.dumps(asdict(options), indent=1))
 
-    name = f"{Path(str(dataset)).name}-{options.method}"
+    name = f"{Path(str(dataset)).name}-{options.method}" + ("" if model is None else f"-{model.surface}")
     out = pd.read_csv(cached_dir("refinements", key, build, name=name) / "rounds.csv")
     # a query whose matching stopped early keeps its pose in the later rounds
     full = pd.MultiIndex.from_product([range(len(frames)), range(options.iterations + 1)], names=["query", "round"])
@@ -159,6 +184,21 @@ def refinement_table(frames: pd.DataFrame, refined: Mapping[str, pd.DataFrame],
                      "worse (%)": 100 * float(np.mean((last["position_error_m"].to_numpy() > pe0 + 1e-4)
                                                       & (last["rotation_error_deg"].to_numpy() > re0 + 1e-3)))})
     return pd.DataFrame(rows).set_index("method")
+
+
+def reconstruction_sentence(table: pd.DataFrame, true_label: str, mesh_label: str) -> str:
+    """The reconstruction's cost in one generated sentence: per network of ``table`` (rows
+    ``network (ID i)``, ``{true_label} (ID i)``, ``{mesh_label} (ID i)``), the share of queries
+    within 5 cm and 5° and the median position error after refining against each model."""
+    parts = []
+    for network in [ix for ix in table.index if ix.startswith("network")]:
+        tag = network[len("network"):].strip()
+        true_row, mesh_row = table.loc[f"{true_label} {tag}"], table.loc[f"{mesh_label} {tag}"]
+        parts.append(f"from {network}'s estimates matching brings {mesh_row['within 5 cm, 5° (%)']:.0f} % of the "
+                     f"queries within 5 cm and 5° against the reconstruction and {true_row['within 5 cm, 5° (%)']:.0f} % "
+                     f"against the true scene (median position {mesh_row['median position (m)']:.3f} m against "
+                     f"{true_row['median position (m)']:.3f} m)")
+    return ("Refining against what a scanner made instead of the scene itself: " + "; ".join(parts) + ".")
 
 
 def round_curves(refined: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
