@@ -24,6 +24,7 @@ parts:
       - file: chapters/0.4-amcl-baseline
       - file: chapters/3.1-simple-paths
       - file: chapters/3.2-compound-paths
+      - file: chapters/3.3-video-to-robot
   - caption: Your own room
     chapters:
       - file: chapters/your-own-room

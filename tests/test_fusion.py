@@ -195,3 +195,72 @@ def test_refined_fixes_start_from_the_belief_and_count_only_accepted_refinements
 
     assert np.allclose(StructureFixes(Structure(True))(Frame(), None)[:2], truth[:2])
     assert StructureFixes(Structure(False))(Frame(), None) is None
+
+
+def test_a_localiser_without_a_belief_yet_is_waited_for_not_taken_as_arrived():
+    """A camera localiser's estimate is NaN until its first fix: the robot turns on the spot
+    meanwhile (``localise_first``), then drives; given no time to wait it stays put and fails
+    (it cannot plan from nowhere) instead of counting a NaN distance as arrived."""
+    from geoloss.navigation.floormap import FREE, FloorMap
+    from geoloss.navigation.navigate import navigate
+    from geoloss.navigation.robot import KOBUKI
+
+    cells = np.full((120, 120), FREE, np.uint8)
+    cells[[0, -1], :] = cells[:, [0, -1]] = 1
+    floor = FloorMap(cells, 0.05, (0.0, 0.0))
+    robot_map, plan_map = floor.inflate(KOBUKI.radius), floor.inflate(KOBUKI.radius + 0.1)
+
+    class Blind:
+        def view(self, pose, previous=None):
+            return None
+
+    class LateFix:  # no belief for its first 4 frames, then the truth
+        name = "late"
+
+        def reset(self, start):
+            self.frames = 0
+
+        def update(self, odometry, frame, truth):
+            self.frames += 1
+            return np.full(3, np.nan) if self.frames <= 4 else np.asarray(truth, float).copy()
+
+    start, goal = np.array([1.5, 1.5, 0.0]), np.array([4.5, 4.5])
+    waited = navigate(LateFix(), Blind(), robot_map, plan_map, start, goal, localise_first=5.0)
+    assert waited.success and waited.final_error_m < 0.3
+    assert np.isfinite(waited.estimate_error_m)  # the steps without a belief are left out
+    hurried = navigate(LateFix(), Blind(), robot_map, plan_map, start, goal)
+    assert not hurried.success and hurried.driven_m == 0.0
+
+
+def test_structure_and_refined_fixes_localise_only_every_nth_frame():
+    from geoloss.geometry import yaw_pitch_quat
+    from geoloss.navigation.fusion import RefinedFixes, StructureFixes
+    from geoloss.scenes.cameras import get_camera
+
+    class Structure:
+        def __init__(self):
+            self.cameras = []
+
+        def localize(self, image, camera=None):
+            self.cameras.append(camera)
+            return {"success": True, "p": np.array([1.0, 0.45, 2.0]), "q": yaw_pitch_quat(np.asarray(0.5))}
+
+    class Frame:
+        rgb = None
+
+    structure = Structure()
+    kinect = get_camera("kinect_turtlebot").scaled(0.25)
+    fixes = StructureFixes(structure, camera=kinect, every=3)
+    got = [fixes(Frame(), None) is not None for _ in range(7)]
+    assert got == [True, False, False, True, False, False, True]
+    assert structure.cameras[0].width == kinect.width  # the query's own camera, not the model's
+
+    class Refiner:
+        def refine(self, image, p, q):
+            return {"accepted": True, "p": p, "q": q}
+
+    refined = RefinedFixes(Refiner(), every=2)
+    belief = np.array([1.0, 2.0, 0.3])
+    assert [refined(Frame(), belief) is not None for _ in range(4)] == [True, False, True, False]
+    with pytest.raises(ValueError, match="every must be a positive number"):
+        StructureFixes(structure, every=0)

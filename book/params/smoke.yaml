@@ -24,4 +24,5 @@ notebooks:
   0.4-amcl-baseline: {}   # the notebooks' defaults: 3 frames/s, 160×120, 10 iterations, one task
   3.1-simple-paths: {}
   3.2-compound-paths: {}
+  3.3-video-to-robot: {}   # 1.1's smoke capture (cached), a 2-station scan, one start–goal pair
   your-own-room: {}   # three rendered walks of 15 frames, 40 iterations

@@ -117,6 +117,8 @@ CLAIMS: tuple[Claim, ...] = (
     _C("point-to-point", "a shortest-path planner on a floor map from the photogrammetry, with the network as "
        "its localiser, drives the robot from point to point", "ch:resdis:s:advancedpaths", "tab:turtlebotadv",
        "3.2-compound-paths"),
+    _C("floor-map", "the floor map the robot plans on can be generated automatically from the photogrammetry "
+       "results", "ch:resdis:s:advancedpaths", "fig:floormap", "3.3-video-to-robot"),
     _C("render-compare", "rendering views around the network's estimate and keeping the most similar one refines "
        "the estimate — proposed as future work, not tried in the thesis", "ch:conc", "",
        "4.1-refinement"),

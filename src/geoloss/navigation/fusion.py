@@ -170,6 +170,12 @@ class VisualFixFilter:
         self.weights = np.full(n, 1.0 / n)
 
 
+def _every(every: int) -> int:
+    if int(every) < 1:
+        raise ValueError(f"every must be a positive number of frames, got {every!r}")
+    return int(every)
+
+
 class NetworkFixes:
     """Fixes from the network alone: its floor pose of every frame (``predictor``: a
     :class:`~geoloss.navigation.localisers.PosePredictor`)."""
@@ -188,21 +194,34 @@ class RefinedFixes:
     pose often is and a localised belief is not) and otherwise from the network's pose
     (``predictor``; None: no fix until the filter has a belief). Only an accepted refinement is
     a fix (an accepted refinement was never more than 0.3 m off in issue 23's study); the rest
-    give none. ``height``: the camera above the floor (m)."""
+    give none. ``height``: the camera above the floor (m); ``every``: refine only every
+    ``every``-th frame (a refinement costs about half a second; the odometry carries the rest);
+    ``headings``: without a belief, try the network's position at this many headings (its
+    own first, the others evenly spaced)."""
 
-    def __init__(self, refiner: Any, predictor: Any | None = None, height: float | None = None) -> None:
+    def __init__(self, refiner: Any, predictor: Any | None = None, height: float | None = None,
+                 every: int = 1, headings: int = 1) -> None:
         from geoloss.navigation.simulate import CAMERA_HEIGHT
 
         self.refiner, self.predictor = refiner, predictor
         self.height = CAMERA_HEIGHT if height is None else float(height)
+        self.every, self._frames = _every(every), 0
+        self.headings = _every(headings)
 
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
         from geoloss.geometry import yaw
         from geoloss.navigation.simulate import floor_pose_to_camera
 
+        self._frames += 1
+        if (self._frames - 1) % self.every:
+            return None  # a refinement costs a second or so: only every ``every``-th frame
         starts = [] if belief is None else [np.asarray(belief, float)]
         if self.predictor is not None:
-            starts.append(self.predictor.floor_poses([frame.rgb])[0])
+            guess = np.asarray(self.predictor.floor_poses([frame.rgb])[0], float)
+            # without a belief, the network's position at several headings: its yaw is often
+            # further off than the refiner's reach
+            turns = range(self.headings) if belief is None else range(1)
+            starts += [guess + np.array([0.0, 0.0, 2 * np.pi * k / self.headings]) for k in turns]
         for start in starts:
             p, q = floor_pose_to_camera(start, self.height)
             out = self.refiner.refine(frame.rgb, p, q)
@@ -213,15 +232,26 @@ class RefinedFixes:
 
 class StructureFixes:
     """Fixes from SIFT + PnP against an SfM model (:class:`geoloss.photogrammetry.localize.StructureLocalizer`,
-    the hloc-style localiser): a frame it localises is a fix, one it cannot gives none."""
+    the hloc-style localiser): a frame it localises is a fix, one it cannot gives none.
+    ``camera``: the frames' camera (a :class:`~geoloss.scenes.cameras.Camera`, e.g. the
+    robot's Kinect; default the model's); ``every``: localise only every ``every``-th frame."""
 
-    def __init__(self, localizer: Any) -> None:
-        self.localizer = localizer
+    def __init__(self, localizer: Any, camera: Any | None = None, every: int = 1) -> None:
+        self.localizer, self.every, self._frames = localizer, _every(every), 0
+        self.camera = None
+        if camera is not None:
+            import pycolmap
+
+            model, params = camera.colmap_params()
+            self.camera = pycolmap.Camera(model=model, width=camera.width, height=camera.height, params=params)
 
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
         from geoloss.geometry import yaw
 
-        out = self.localizer.localize(frame.rgb)
+        self._frames += 1
+        if (self._frames - 1) % self.every:
+            return None
+        out = self.localizer.localize(frame.rgb) if self.camera is None else self.localizer.localize(frame.rgb, self.camera)
         if not out["success"]:
             return None
         return np.array([out["p"][0], out["p"][2], float(yaw(np.asarray(out["q"], float)))])

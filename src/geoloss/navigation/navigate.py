@@ -127,9 +127,13 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     follower, replans = None, 0
     t, steps = 0.0, 0
     trace_t, trace_truth, trace_belief = [0.0], [robot.pose.copy()], [belief.copy()]
-    while t < max_time and robot.collisions < max_collisions and math.dist(belief[:2], goal) > stop_radius:
-        if t < localise_first and not getattr(localiser, "localised", True):
+    # a camera localiser has no belief (NaN) until its first fix: not arrived, and nothing to plan from
+    while t < max_time and robot.collisions < max_collisions and not math.dist(belief[:2], goal) <= stop_radius:
+        lost = not np.isfinite(belief[:2]).all()
+        if t < localise_first and (lost or not getattr(localiser, "localised", True)):
             v, w = 0.0, search_turn  # turn on the spot until the localiser is localised
+        elif lost:
+            break  # never localised: the robot cannot plan a path and stays where it is
         else:
             if follower is None or follower.distance_ahead(belief) > replan_distance:
                 try:
@@ -160,8 +164,14 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     return Episode(localiser.name, start, goal, bool(success),
                    float(success) * shortest / max(driven, shortest, 1e-9), shortest, driven,
                    final_error, t, robot.collisions,
-                   float(np.linalg.norm(truth[:, :2] - belief_a[:, :2], axis=1).mean()),
+                   _mean_finite(np.linalg.norm(truth[:, :2] - belief_a[:, :2], axis=1)),
                    max(replans - 1, 0), np.array(trace_t), truth, belief_a)
+
+
+def _mean_finite(x: np.ndarray) -> float:
+    """Mean over the steps with a belief (NaN before a camera localiser's first fix); NaN if none."""
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if len(x) else float("nan")
 
 
 def episodes_table(episodes: list[Episode]) -> pd.DataFrame:

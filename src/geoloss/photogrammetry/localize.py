@@ -89,9 +89,10 @@ class StructureLocalizer:
             pi.append(top2[ok, 0])
         return (np.concatenate(qi) if qi else np.zeros(0, int)), (np.concatenate(pi) if pi else np.zeros(0, int))
 
-    def localize(self, image: str | Path | np.ndarray) -> dict[str, Any]:
+    def localize(self, image: str | Path | np.ndarray, camera: Any | None = None) -> dict[str, Any]:
         """``{"p", "q", "success", "num_matches", "num_inliers"}`` for one query image
-        (a path or an H×W×3 uint8 array of the model's camera size)."""
+        (a path or an H×W×3 uint8 array) seen through ``camera`` (a ``pycolmap.Camera``;
+        default the model's: a query of another camera, e.g. a robot's, names its own)."""
         import pycolmap
         from PIL import Image
 
@@ -114,7 +115,8 @@ class StructureLocalizer:
         est.ransac.max_error = self.max_error_px
         est.ransac.random_seed = 0
         ans = pycolmap.estimate_and_refine_absolute_pose(
-            np.asarray(kp[qi, :2], dtype=np.float64), self.point_xyz[pi], self.camera, est)
+            np.asarray(kp[qi, :2], dtype=np.float64), self.point_xyz[pi],
+            self.camera if camera is None else camera, est)
         if ans is None or int(ans["num_inliers"]) < self.min_inliers:
             fail["num_inliers"] = 0 if ans is None else int(ans["num_inliers"])
             return fail

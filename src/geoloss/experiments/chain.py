@@ -1,0 +1,237 @@
+"""Chapter 3.3: the thesis' chain run as one, from the capture alone (issue 23).
+
+hand-held video of the lab → chapter 1.1's SfM (the same cached run) → its labels → a
+reconstruction made from sensors, never the true mesh (a laser scan's Poisson mesh: chapter
+0.1's pipeline) → the floor map made from that reconstruction, its free space compared with the
+true map's → PoseNet trained on the SfM labels → localisers built only from those: the network,
+the network refined by render-and-compare against the reconstruction, SIFT + PnP against the
+SfM model, each fused with the wheel odometry in a particle filter that rejects outlier fixes
+(:mod:`geoloss.navigation.fusion`), the robot turning on the spot until it is localised → closed-
+loop point-to-point drives in the true lab: the robot plans on the reconstructed map and
+collides with the true walls, beside perfect localisation and AMCL on the reconstructed map.
+
+Frames: the SfM model is moved into the world by its similarity to the true poses (chapter
+1.1's ``Experiment.sim``) — the simulator's knowledge of where the capture's frame lies, which
+a real robot gets by building its map in the capture's frame; the labels' own errors stay.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from geoloss.navigation.floormap import FloorMap
+from geoloss.verdicts import Verdict
+
+__all__ = ["LOCALISERS", "chain_verdicts", "drive", "localisers", "map_table", "reconstructed_map",
+           "robot_maps", "tasks", "with_robot_views"]
+
+#: the chapter's localisers, in table order (``localisers`` builds any subset)
+LOCALISERS = ("ground truth", "AMCL (reconstructed map)", "network + odometry (particle filter)",
+              "network + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)")
+
+#: a floor point: a reconstruction's vertex within this height (m) of the floor
+_FLOOR_BAND_M = 0.04
+
+
+def reconstructed_map(mesh: Any, like: FloorMap, free_radius: float = 0.05) -> FloorMap:
+    """The floor map of a reconstruction (``mesh.vertices``, world, y up) at ``like``'s
+    resolution (:meth:`FloorMap.from_points`): vertices 5 cm – 1 m above the floor occupy their
+    cells, floor vertices free theirs and those within ``free_radius`` (m); the rest unknown."""
+    v = np.asarray(mesh.vertices, float)
+    return FloorMap.from_points(v, free=v[np.abs(v[:, 1]) < _FLOOR_BAND_M], resolution=like.resolution,
+                                band=(0.05, 1.0), free_radius=free_radius)
+
+
+def map_table(mapped: FloorMap, truth: FloorMap) -> pd.DataFrame:
+    """Free area (m²) of the reconstructed and the true map, and their free-space IoU."""
+    def area(m: FloorMap) -> float:
+        from geoloss.navigation.floormap import FREE
+
+        return float((m.cells == FREE).sum()) * m.resolution**2
+
+    return pd.DataFrame([{"map": "from the reconstruction", "free area m²": area(mapped),
+                          "free-space IoU with the true map": mapped.free_iou(truth)},
+                         {"map": "true (the scene's own surfaces)", "free area m²": area(truth),
+                          "free-space IoU with the true map": 1.0}]).set_index("map")
+
+
+def robot_maps(mapped: FloorMap, truth: FloorMap) -> dict[str, FloorMap]:
+    """``{"map", "plan", "robot"}``: the reconstructed map (what AMCL matches scans against),
+    it inflated by the Kobuki's radius plus the planner's margin (where the robot plans), and
+    the *true* map inflated by the radius (where the robot's centre physically may be)."""
+    from geoloss.experiments.navigation import PLAN_MARGIN
+    from geoloss.navigation.robot import KOBUKI
+
+    return {"map": mapped, "plan": mapped.inflate(KOBUKI.radius + PLAN_MARGIN),
+            "robot": truth.inflate(KOBUKI.radius)}
+
+
+def tasks(maps: dict[str, FloorMap], n: int, seed: int = 0, min_distance: float = 1.5) -> list[tuple]:
+    """``n`` start–goal pairs (start: x, z, heading; goal: x, z) at least ``min_distance`` m
+    apart on the planner's map whose start and goal are also free in the true world."""
+    from geoloss.navigation.navigate import NoPath, random_tasks
+
+    out: list[tuple] = []
+    for k in range(50 * n):
+        if len(out) == n:
+            break
+        try:
+            ((start, goal),) = random_tasks(maps["plan"], 1, min_distance=min_distance, seed=seed * 7919 + k)
+        except NoPath:
+            continue
+        if maps["robot"].is_free(np.asarray(start[:2])[None])[0] and maps["robot"].is_free(np.asarray(goal)[None])[0]:
+            out.append((start, goal))
+    return out
+
+
+def with_robot_views(dataset: str | Path, mesh: Any, mapped: FloorMap, camera: Any, n: int,
+                     scan_key: dict[str, Any], height: float | None = None, seed: int = 0) -> Path:
+    """``dataset`` (7Scenes layout) plus ``n`` views rendered from the reconstruction ``mesh``
+    at the robot camera's ``height`` (m, level, random headings) at random cells of the
+    reconstructed map ``mapped`` at least the robot's radius from anything, through the training
+    frames' ``camera`` (one image size a set), as one more training sequence — the robot's
+    viewpoint, which the hand-held walks never take. Cached (``scan_key``: what made the mesh);
+    ``n = 0`` returns ``dataset``."""
+    if n <= 0:
+        return Path(dataset)
+    from geoloss.cache import cached_dir, file_fingerprint
+    from geoloss.datasets.sevenscenes import write_7scenes_frame, write_7scenes_splits
+    from geoloss.navigation.floormap import FREE
+    from geoloss.navigation.robot import KOBUKI
+    from geoloss.navigation.simulate import CAMERA_HEIGHT, floor_pose_to_camera
+    from geoloss.refinement import MeshRenderer
+
+    dataset = Path(dataset)
+    height = CAMERA_HEIGHT if height is None else float(height)
+    splits = {name: (dataset / f"{name}Split.txt").read_text().split() for name in ("Train", "Test")}
+    key = {"dataset": str(dataset.resolve()), "train": file_fingerprint(dataset / "TrainSplit.txt"),
+           "mesh": scan_key, "n": n, "height": height, "seed": seed, "camera": vars(camera), "version": 1}
+
+    def build(folder: Path) -> None:
+        for item in dataset.iterdir():  # the SfM-labelled frames, as they are
+            (shutil.copytree if item.is_dir() else shutil.copy2)(item, folder / item.name)
+        numbers = [int(s.removeprefix("sequence")) for names in splits.values() for s in names]
+        views = max(numbers) + 1
+        cells = np.argwhere(mapped.inflate(KOBUKI.radius).cells == FREE)
+        rng = np.random.default_rng(seed)
+        floor_xz = mapped.to_world(cells[rng.integers(len(cells), size=n)])
+        renderer = MeshRenderer(mesh, camera)
+        for k, ((x, z), h) in enumerate(zip(floor_xz, rng.uniform(-np.pi, np.pi, n), strict=True)):
+            p, q = floor_pose_to_camera(np.array([x, z, h]), height)
+            write_7scenes_frame(folder, views, k, renderer.render(p, q).rgb, p, q)
+        train = [int(s.removeprefix("sequence")) for s in splits["Train"]] + [views]
+        write_7scenes_splits(folder, train, [int(s.removeprefix("sequence")) for s in splits["Test"]])
+
+    return cached_dir("chain-sets", key, build, name=f"{dataset.name}-robot-views")
+
+
+def localisers(names: list[str], *, predictor: Any, network: dict[str, Any], mesh: Any, kinect: Any,
+               maps: dict[str, FloorMap], sfm_dir: Any, sim: Any, fix_every: int = 5,
+               headings: int = 4, seed: int = 0) -> dict[str, Any]:
+    """The localisers of :data:`LOCALISERS` named in ``names``, built from the capture only: the
+    network (``predictor``; its σ from its own test split, ``network``), the reconstruction
+    (``mesh``, refined against through the robot's camera), the SfM model (``sfm_dir`` moved by
+    ``sim``). Refinement and SIFT + PnP localise every ``fix_every``-th camera frame (they cost
+    a large part of a second); the odometry carries the filter between fixes. Until the filter
+    has a belief, the refiner tries the network's position at ``headings`` headings (the
+    network's and evenly spaced others): refinement fails from more than about 45° off."""
+    from geoloss.navigation import localisers as loc
+    from geoloss.navigation.fusion import (
+        CameraParticleFilter,
+        NetworkParticleFilter,
+        RefinedFixes,
+        StructureFixes,
+    )
+    from geoloss.photogrammetry.localize import StructureLocalizer
+    from geoloss.refinement import RefineOptions, Refiner
+
+    unknown = sorted(set(names) - set(LOCALISERS))
+    if unknown:
+        raise ValueError(f"unknown localiser(s) {unknown}; choose from {list(LOCALISERS)}")
+    build = {
+        "ground truth": lambda: loc.GroundTruth(),
+        "AMCL (reconstructed map)": lambda: _named(loc.AMCLLocaliser(maps["map"], kinect, seed=seed),
+                                                   "AMCL (reconstructed map)"),
+        "network + odometry (particle filter)": lambda: NetworkParticleFilter(
+            predictor, network["sigma_p"], network["sigma_h"], seed=seed),
+        "network + refinement + odometry (particle filter)": lambda: CameraParticleFilter(
+            RefinedFixes(Refiner(mesh, kinect.camera, RefineOptions(method="match", iterations=2)).prepare(),
+                         predictor, height=kinect.height, every=fix_every, headings=headings),
+            0.1, 0.1, seed=seed, name="network + refinement + odometry (particle filter)"),
+        "SIFT + PnP + odometry (particle filter)": lambda: CameraParticleFilter(
+            StructureFixes(StructureLocalizer(sfm_dir, sim=sim), camera=kinect.camera, every=fix_every),
+            0.1, 0.1, seed=seed, name="SIFT + PnP + odometry (particle filter)"),
+    }
+    return {name: build[name]() for name in names}
+
+
+def _named(localiser: Any, name: str) -> Any:
+    localiser.name = name
+    return localiser
+
+
+def drive(chosen: dict[str, Any], kinect: Any, maps: dict[str, FloorMap], pairs: list[tuple], *,
+          camera_every: int = 2, localise_first: float = 20.0, seed: int = 0,
+          progress: bool = True) -> list:
+    """Every localiser on every start–goal pair (:func:`~geoloss.navigation.navigate.navigate`:
+    planning on ``maps["plan"]``, moving on ``maps["robot"]``, the camera every
+    ``camera_every`` control steps; a camera localiser turns on the spot for up to
+    ``localise_first`` s until it is localised). Returns the episodes."""
+    from tqdm.auto import tqdm
+
+    from geoloss.navigation.navigate import navigate
+
+    episodes = []
+    bar = tqdm(total=len(pairs) * len(chosen), desc="closed loop", unit="drive", disable=not progress)
+    for localiser in chosen.values():
+        for k, (start, goal) in enumerate(pairs):
+            episodes.append(navigate(localiser, kinect, maps["robot"], maps["plan"], start, goal,
+                                     camera_every=camera_every, localise_first=localise_first, seed=seed + k))
+            bar.update()
+    bar.close()
+    return episodes
+
+
+def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera_localisers: list[str],
+                   min_episodes: int = 5) -> list[Verdict]:
+    """Claims ``floor-map`` (the map from the reconstruction lets perfect localisation reach
+    most goals, and its free space overlaps the true map's: IoU ≥ 0.7 and success ≥ 80 %) and
+    ``point-to-point`` (the best camera localiser built from the capture reaches at least half
+    the goals and no more than 25 points fewer than perfect localisation), from the episode
+    table (:func:`~geoloss.navigation.navigate.episodes_table`); inconclusive with fewer than
+    ``min_episodes`` episodes a localiser."""
+    n = int(summary["episodes"].min()) if len(summary) else 0
+    truth = float(summary.success_rate.get("ground truth", np.nan))
+    few = n < min_episodes
+    map_text = (f"The floor map made from the reconstruction shares {100 * map_iou:.0f} % of its free space with the "
+                f"true map (IoU), and with perfect localisation the robot planning on it reaches "
+                f"{100 * truth:.0f} % of {n} goals.")
+    if few or not np.isfinite(truth):
+        floor = Verdict.of("floor-map", "inconclusive", map_text, why=f"{n} episode(s), fewer than {min_episodes}")
+    elif map_iou >= 0.7 and truth >= 0.8:
+        floor = Verdict.of("floor-map", "confirmed", map_text, why="IoU ≥ 0.7 and ≥ 80 % of goals reached")
+    else:
+        floor = Verdict.of("floor-map", "refuted", map_text, why="IoU under 0.7 or fewer than 80 % of goals")
+    cams = [c for c in camera_localisers if c in summary.index]
+    if not cams or not np.isfinite(truth):
+        return [floor, Verdict.of("point-to-point", "not tested here", why="no camera localiser or no ground truth ran")]
+    best = max(cams, key=lambda c: (summary.success_rate[c], summary.spl[c]))
+    row = summary.loc[best]
+    text = (f"From about {video_s:.0f} s of hand-held video and a laser scan, the best camera localiser, "
+            f"{best}, reaches {100 * row.success_rate:.0f} % of {n} goals (SPL {row.spl:.2f}) against "
+            f"{100 * truth:.0f} % with perfect localisation; "
+            + "; ".join(f"{c}: {100 * summary.success_rate[c]:.0f} %, SPL {summary.spl[c]:.2f}" for c in cams) + ".")
+    if few:
+        word, why = "inconclusive", f"{n} episode(s), fewer than {min_episodes}"
+    elif truth < 0.5:
+        word, why = "inconclusive", "even perfect localisation reaches fewer than half the goals"
+    elif row.success_rate >= 0.5 and truth - row.success_rate <= 0.25:
+        word, why = "confirmed", "a camera localiser built from the capture reaches half the goals, within 25 points of perfect"
+    else:
+        word, why = "refuted", "no camera localiser built from the capture reaches half the goals within 25 points of perfect"
+    return [floor, Verdict.of("point-to-point", word, text, why=why, extra={"localiser": best})]

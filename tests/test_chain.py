@@ -1,0 +1,120 @@
+"""Chapter 3.3's chain (issue 23): the floor map from a reconstruction, training views at the
+robot's height rendered from it, the start–goal pairs, the verdicts, and the reuse of chapter
+1.1's SfM run (the same capture parameters under every profile)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from geoloss.experiments import chain
+
+CAPTURE = ("n_sequences", "frames", "camera_scale", "stride", "matcher", "mapper", "max_features", "test_sequences")
+
+
+@pytest.mark.parametrize("profile", ["smoke", "book", "paper"])
+def test_the_chain_reads_chapter_1_1s_sfm_run_under_every_profile(profile, monkeypatch):
+    """3.3 calls ``sfm.video_experiment`` with 1.1's capture parameters, so that the step cache
+    hands it 1.1's run: the two chapters must resolve the same values under each profile."""
+    from geoloss.book import BookLayout, notebook_parameters
+    from geoloss.chapter_params import declared, resolved_parameters
+
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    layout = BookLayout.default()
+
+    def resolved(chapter):
+        defaults = {n: d.default for n, d in declared(layout.notebooks / f"{chapter}.ipynb").items()}
+        return resolved_parameters(chapter, {**defaults, **notebook_parameters(profile, chapter, layout)}, layout)
+
+    rich, chained = resolved("1.1-room-photogrammetry-rich"), resolved("3.3-video-to-robot")
+    assert {k: chained[k] for k in CAPTURE} == {k: rich[k] for k in CAPTURE}
+
+
+@pytest.fixture(scope="module")
+def lab():
+    """The lab's true floor map and a small scan's Poisson mesh (2 stations, 64 px, depth 7:
+    chapter 3.3's smoke reconstruction)."""
+    from geoloss.experiments.lidar import reconstruction_mesh
+    from geoloss.experiments.refinement import scanned_model
+    from geoloss.navigation.simulate import floor_map_from_scene
+    from geoloss.scenes import build_scene
+
+    scanned = scanned_model(2, 64, 160, 7)
+    mesh = reconstruction_mesh("uwa_lab_rich", scanned.scan, scanned.depth)
+    return floor_map_from_scene(build_scene("uwa_lab_rich")), mesh, scanned
+
+
+def test_the_map_from_a_scan_matches_the_true_map_and_the_robot_moves_on_the_truth(lab):
+    """Measured: free-space IoU 0.91 with the true map from this scan. The bound 0.75 leaves room
+    for another machine's rounding without passing a misplaced map (a 0.5 m shift gives < 0.8,
+    ``tests/test_reconstruction_map.py``)."""
+    truth, mesh, _ = lab
+    mapped = chain.reconstructed_map(mesh, truth)
+    table = chain.map_table(mapped, truth)
+    assert table.iloc[0]["free-space IoU with the true map"] > 0.75
+    assert 0.7 < table.iloc[0]["free area m²"] / table.iloc[1]["free area m²"] < 1.3
+    maps = chain.robot_maps(mapped, truth)
+    assert maps["map"] is mapped and maps["robot"].resolution == truth.resolution
+    pairs = chain.tasks(maps, 4, seed=3)
+    assert len(pairs) == 4
+    for start, goal in pairs:
+        for m in (maps["plan"], maps["robot"]):  # planned on the reconstruction, free in the world
+            assert m.is_free(start[None, :2])[0] and m.is_free(goal[None])[0]
+        assert np.hypot(*(start[:2] - goal)) > 0.5
+
+
+def test_robot_views_are_added_as_one_training_sequence_at_the_robots_height(lab, tmp_path, monkeypatch):
+    from dataclasses import asdict
+
+    from geoloss.datasets import read_dataset
+    from geoloss.datasets.sevenscenes import write_7scenes_frame, write_7scenes_splits
+    from geoloss.navigation.simulate import CAMERA_HEIGHT
+    from geoloss.scenes.cameras import get_camera
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    truth, mesh, scanned = lab
+    camera = get_camera("dslr").scaled(1 / 12)  # 160×90
+    labelled = tmp_path / "labelled"
+    rng = np.random.default_rng(0)
+    for seq in (1, 2):
+        for k in range(3):
+            write_7scenes_frame(labelled, seq, k, rng.integers(0, 255, (camera.height, camera.width, 3), np.uint8),
+                                np.array([1.0, 1.5, 2.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    write_7scenes_splits(labelled, [1], [2])
+    mapped = chain.reconstructed_map(mesh, truth)
+    out = chain.with_robot_views(labelled, mesh, mapped, camera, 5, scan_key=asdict(scanned), seed=0)
+    table = read_dataset(out)
+    views = table[table["sequence"] == table["sequence"].max()] if "sequence" in table else table.iloc[-5:]
+    assert len(table) == 11 and (table["split"] == "train").sum() == 8
+    assert np.allclose(views["py"], CAMERA_HEIGHT)
+    from PIL import Image
+
+    with Image.open(views["image"].iloc[0]) as im:
+        assert im.size == (camera.width, camera.height) and np.asarray(im).std() > 5  # the mesh, not black
+    assert chain.with_robot_views(labelled, mesh, mapped, camera, 5, scan_key=asdict(scanned), seed=0) == out
+    assert chain.with_robot_views(labelled, mesh, mapped, camera, 0, scan_key={}) == labelled
+
+
+def _summary(rates: dict[str, float], n: int = 20) -> pd.DataFrame:
+    return pd.DataFrame([{"localiser": k, "episodes": n, "success_rate": v, "spl": 0.9 * v} for k, v in rates.items()]
+                        ).set_index("localiser")
+
+
+def test_the_chain_verdicts_follow_the_drive_table():
+    cams = ["network + odometry (particle filter)", "network + refinement + odometry (particle filter)"]
+    good = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 0.1, cams[1]: 0.9}), 0.9, 330, cams)
+    assert [v.status for v in good] == ["confirmed", "confirmed"]
+    assert good[1].extra["localiser"] == cams[1]
+    bad = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 0.1, cams[1]: 0.3}), 0.5, 330, cams)
+    assert [v.status for v in bad] == ["refuted", "refuted"]
+    few = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 1.0}, n=2), 0.9, 14, cams)
+    assert [v.status for v in few] == ["inconclusive", "inconclusive"]
+    none = chain.chain_verdicts(_summary({"ground truth": 1.0}), 0.9, 14, cams)
+    assert none[1].status == "not tested here"
+
+
+def test_unknown_localisers_are_named():
+    with pytest.raises(ValueError, match="unknown localiser"):
+        chain.localisers(["telepathy"], predictor=None, network={}, mesh=None, kinect=None, maps={},
+                         sfm_dir=None, sim=None)
