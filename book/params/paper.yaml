@@ -69,5 +69,5 @@ notebooks:
   0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, training: thesis, iterations: 30000}
   3.1-simple-paths: {fps: 30.0, camera_scale: 1.0, training: thesis, iterations: 30000}
   3.2-compound-paths: {fps: 30.0, camera_scale: 1.0, n_tasks: 50, training: thesis, iterations: 30000}
-  3.3-video-to-robot: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, scan_stations: 9, scan_face_px: 320, scan_photo_px: 960, mesh_depth: 9, training: thesis, iterations: 30000, robot_views: 2000, kinect_scale: 1.0, n_tasks: 50}
+  3.3-video-to-robot: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, scan_stations: 9, scan_face_px: 320, scan_photo_px: 960, mesh_depth: 9, training: thesis, iterations: 30000, robot_views: 2000, retrieval_places: 120, kinect_scale: 1.0, n_tasks: 50}
   your-own-room: {n_sequences: 15, frames: 220, camera_scale: 0.25, every: 1, training: thesis, iterations: 30000}

@@ -27,12 +27,13 @@ import pandas as pd
 from geoloss.navigation.floormap import FloorMap
 from geoloss.verdicts import Verdict
 
-__all__ = ["LOCALISERS", "chain_verdicts", "drive", "localisers", "map_table", "reconstructed_map",
+__all__ = ["LOCALISERS", "RenderedRetrieval", "chain_verdicts", "drive", "localisers", "map_table", "reconstructed_map",
            "robot_maps", "tasks", "with_robot_views"]
 
 #: the chapter's localisers, in table order (``localisers`` builds any subset)
 LOCALISERS = ("ground truth", "AMCL (reconstructed map)", "network + odometry (particle filter)",
-              "network + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)")
+              "network + refinement + odometry (particle filter)",
+              "retrieval + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)")
 
 #: a floor point: a reconstruction's vertex within this height (m) of the floor
 _FLOOR_BAND_M = 0.04
@@ -130,16 +131,51 @@ def with_robot_views(dataset: str | Path, mesh: Any, mapped: FloorMap, camera: A
     return cached_dir("chain-sets", key, build, name=f"{dataset.name}-robot-views")
 
 
+class RenderedRetrieval:
+    """A global localiser that needs no training: the reconstruction ``mesh`` rendered through
+    the robot's ``camera`` at ``height`` (m) from ``places`` free cells of the reconstructed map
+    (at least the robot's radius from anything) at ``headings`` headings each, every view
+    described by EfficientNet-Lite0's pooled features; a frame's floor pose is its most similar
+    view's (cosine). ``floor_poses(frames)`` is the network's interface, so it can start the
+    refiner (:class:`~geoloss.navigation.fusion.RefinedFixes`): its heading is within half the
+    headings' spacing of the view it found, well inside the refiner's reach."""
+
+    def __init__(self, mesh: Any, mapped: FloorMap, camera: Any, height: float, places: int = 60,
+                 headings: int = 12, seed: int = 0) -> None:
+        from geoloss.navigation.floormap import FREE
+        from geoloss.navigation.robot import KOBUKI
+        from geoloss.navigation.simulate import floor_pose_to_camera
+        from geoloss.photogrammetry.sfm import descriptors_of
+        from geoloss.refinement import MeshRenderer
+
+        cells = np.argwhere(mapped.inflate(KOBUKI.radius).cells == FREE)
+        rng = np.random.default_rng(seed)
+        xz = mapped.to_world(cells[rng.choice(len(cells), size=min(places, len(cells)), replace=False)])
+        yaws = np.linspace(-np.pi, np.pi, headings, endpoint=False)
+        self.poses = np.array([[x, z, h] for x, z in xz for h in yaws])
+        renderer = MeshRenderer(mesh, camera)
+        self.descriptors = descriptors_of(renderer.render(*floor_pose_to_camera(pose, height)).rgb
+                                          for pose in self.poses)
+
+    def floor_poses(self, frames: list[np.ndarray]) -> np.ndarray:
+        """The floor pose (x, z, heading) of each frame's most similar rendered view."""
+        from geoloss.photogrammetry.sfm import descriptors_of
+
+        best = np.argmax(descriptors_of(frames) @ self.descriptors.T, axis=1)
+        return self.poses[best].copy()
+
+
 def localisers(names: list[str], *, predictor: Any, network: dict[str, Any], mesh: Any, kinect: Any,
                maps: dict[str, FloorMap], sfm_dir: Any, sim: Any, fix_every: int = 5,
-               headings: int = 4, seed: int = 0) -> dict[str, Any]:
+               headings: int = 4, retrieval_places: int = 60, seed: int = 0) -> dict[str, Any]:
     """The localisers of :data:`LOCALISERS` named in ``names``, built from the capture only: the
     network (``predictor``; its σ from its own test split, ``network``), the reconstruction
-    (``mesh``, refined against through the robot's camera), the SfM model (``sfm_dir`` moved by
-    ``sim``). Refinement and SIFT + PnP localise every ``fix_every``-th camera frame (they cost
+    (``mesh``, refined against through the robot's camera, started from the network or from
+    :class:`RenderedRetrieval` of its own views), the SfM model (``sfm_dir`` moved by ``sim``). Refinement and SIFT + PnP localise every ``fix_every``-th camera frame (they cost
     a large part of a second); the odometry carries the filter between fixes. Until the filter
     has a belief, the refiner tries the network's position at ``headings`` headings (the
-    network's and evenly spaced others): refinement fails from more than about 45° off."""
+    network's and evenly spaced others): refinement fails from more than about 45° off.
+    ``retrieval_places``: the floor cells :class:`RenderedRetrieval` renders (12 headings each)."""
     from geoloss.navigation import localisers as loc
     from geoloss.navigation.fusion import (
         CameraParticleFilter,
@@ -163,6 +199,12 @@ def localisers(names: list[str], *, predictor: Any, network: dict[str, Any], mes
             RefinedFixes(Refiner(mesh, kinect.camera, RefineOptions(method="match", iterations=2)).prepare(),
                          predictor, height=kinect.height, every=fix_every, headings=headings),
             0.1, 0.1, seed=seed, name="network + refinement + odometry (particle filter)"),
+        "retrieval + refinement + odometry (particle filter)": lambda: CameraParticleFilter(
+            RefinedFixes(Refiner(mesh, kinect.camera, RefineOptions(method="match", iterations=2)).prepare(),
+                         RenderedRetrieval(mesh, maps["map"], kinect.camera, kinect.height, places=retrieval_places,
+                                           seed=seed),
+                         height=kinect.height, every=fix_every),
+            0.1, 0.1, seed=seed, name="retrieval + refinement + odometry (particle filter)"),
         "SIFT + PnP + odometry (particle filter)": lambda: CameraParticleFilter(
             StructureFixes(StructureLocalizer(sfm_dir, sim=sim), camera=kinect.camera, every=fix_every),
             0.1, 0.1, seed=seed, name="SIFT + PnP + odometry (particle filter)"),

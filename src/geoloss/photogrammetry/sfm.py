@@ -33,7 +33,7 @@ import shutil
 import tempfile
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,7 @@ from geoloss.photogrammetry.stats import (
     model_statistics,
 )
 
-__all__ = ["CONFS", "MAPPERS", "check_camera", "MATCHERS", "MIN_REGISTERED_FRACTION", "SfmOptions", "global_descriptors",
+__all__ = ["CONFS", "MAPPERS", "check_camera", "descriptors_of", "MATCHERS", "MIN_REGISTERED_FRACTION", "SfmOptions", "global_descriptors",
            "load_model", "preset", "reconstruct", "retrieval_pairs", "run_sfm", "sequential_pairs",
            "sift_keypoints"]
 
@@ -154,26 +154,40 @@ def global_descriptors(image_dir: str | Path, names: Sequence[str], short_side: 
                        batch_size: int = 16) -> np.ndarray:
     """L2-normalised global descriptors (N×1280) of images: the pretrained EfficientNet-Lite0's
     average-pooled head features at ``short_side`` pixels (retrieval matching)."""
+    from PIL import Image
+
+    def rgb(nm: str) -> np.ndarray:
+        with Image.open(Path(image_dir) / nm) as im:
+            return np.asarray(im.convert("RGB"))
+
+    return descriptors_of((rgb(nm) for nm in names), short_side, batch_size)
+
+
+def descriptors_of(images: Iterable[np.ndarray], short_side: int = 160, batch_size: int = 16) -> np.ndarray:
+    """:func:`global_descriptors` of H×W×3 uint8 arrays (N×1280, L2-normalised)."""
     import torch
     from PIL import Image
 
     from geoloss.models.efficientnet import EfficientNetLite0, preprocess
 
     net = EfficientNetLite0(pretrained=True).eval()
-    out = []
-    with torch.no_grad():
-        for start in range(0, len(names), batch_size):
-            batch = []
-            for nm in names[start:start + batch_size]:
-                with Image.open(Path(image_dir) / nm) as im:
-                    im = im.convert("RGB")
-                    s = short_side / min(im.size)
-                    im = im.resize((max(32, round(im.size[0] * s)), max(32, round(im.size[1] * s))),
-                                   Image.BILINEAR)
-                    batch.append(torch.from_numpy(np.asarray(im).copy()).permute(2, 0, 1))
-            x = preprocess(torch.stack(batch).float())
-            out.append(net.features(x).numpy())
-    desc = np.concatenate(out).astype(np.float32)
+    out, batch = [], []
+
+    def flush() -> None:
+        with torch.no_grad():
+            out.append(net.features(preprocess(torch.stack(batch).float())).numpy())
+        batch.clear()
+
+    for rgb in images:
+        im = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8))
+        s = short_side / min(im.size)
+        im = im.resize((max(32, round(im.size[0] * s)), max(32, round(im.size[1] * s))), Image.BILINEAR)
+        batch.append(torch.from_numpy(np.asarray(im).copy()).permute(2, 0, 1))
+        if len(batch) == batch_size:
+            flush()
+    if batch:
+        flush()
+    desc = np.concatenate(out).astype(np.float32) if out else np.zeros((0, 1280), np.float32)
     return desc / np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
 
 
