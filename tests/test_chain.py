@@ -106,6 +106,12 @@ def test_the_chain_verdicts_follow_the_drive_table():
     good = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 0.1, cams[1]: 0.9}), 0.9, 330, cams)
     assert [v.status for v in good] == ["confirmed", "confirmed"]
     assert good[1].extra["localiser"] == cams[1]
+    # the claim is the network's: a better localiser without it is named, not credited
+    other = "retrieval + refinement + odometry (particle filter)"
+    split = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 0.05, cams[1]: 0.4, other: 0.85}), 0.92, 24,
+                                 [*cams, other])
+    assert split[1].status == "refuted" and split[1].extra == {"localiser": cams[1], "best_camera": other}
+    assert "does not use the network and reaches 85 %" in split[1].evidence
     bad = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 0.1, cams[1]: 0.3}), 0.5, 330, cams)
     assert [v.status for v in bad] == ["refuted", "refuted"]
     few = chain.chain_verdicts(_summary({"ground truth": 1.0, cams[0]: 1.0}, n=2), 0.9, 14, cams)
@@ -118,3 +124,13 @@ def test_unknown_localisers_are_named():
     with pytest.raises(ValueError, match="unknown localiser"):
         chain.localisers(["telepathy"], predictor=None, network={}, mesh=None, kinect=None, maps={},
                          sfm_dir=None, sim=None)
+
+
+def test_the_goal_sentence_says_by_how_much_a_goal_is_missed():
+    cams = ["retrieval + refinement + odometry (particle filter)"]
+    missed = chain.goal_sentence(_summary({"ground truth": 1.0, cams[0]: 0.85}), cams)
+    assert "**missed**" in missed and "short by 5 points of success" in missed
+    met = chain.goal_sentence(_summary({cams[0]: 0.95}), cams)
+    assert "**met**" in met
+    few = chain.goal_sentence(_summary({cams[0]: 1.0}, n=10), cams)
+    assert "**missed**" in few and "10 start–goal pairs" in few

@@ -27,7 +27,7 @@ import pandas as pd
 from geoloss.navigation.floormap import FloorMap
 from geoloss.verdicts import Verdict
 
-__all__ = ["LOCALISERS", "RenderedRetrieval", "chain_verdicts", "drive", "localisers", "map_table", "reconstructed_map",
+__all__ = ["LOCALISERS", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence", "localisers", "map_table", "reconstructed_map",
            "robot_maps", "tasks", "with_robot_views"]
 
 #: the chapter's localisers, in table order (``localisers`` builds any subset)
@@ -243,9 +243,11 @@ def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera
                    min_episodes: int = 5) -> list[Verdict]:
     """Claims ``floor-map`` (the map from the reconstruction lets perfect localisation reach
     most goals, and its free space overlaps the true map's: IoU ≥ 0.7 and success ≥ 80 %) and
-    ``point-to-point`` (the best camera localiser built from the capture reaches at least half
-    the goals and no more than 25 points fewer than perfect localisation), from the episode
-    table (:func:`~geoloss.navigation.navigate.episodes_table`); inconclusive with fewer than
+    ``point-to-point`` — the thesis' claim is about the *network*, so it is judged on the best
+    camera localiser that uses the network (its name says so): confirmed when it reaches at
+    least half the goals and no more than 25 points fewer than perfect localisation; the
+    evidence also names the best camera localiser of all — from the episode table
+    (:func:`~geoloss.navigation.navigate.episodes_table`); inconclusive with fewer than
     ``min_episodes`` episodes a localiser."""
     n = int(summary["episodes"].min()) if len(summary) else 0
     truth = float(summary.success_rate.get("ground truth", np.nan))
@@ -260,20 +262,48 @@ def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera
     else:
         floor = Verdict.of("floor-map", "refuted", map_text, why="IoU under 0.7 or fewer than 80 % of goals")
     cams = [c for c in camera_localisers if c in summary.index]
-    if not cams or not np.isfinite(truth):
-        return [floor, Verdict.of("point-to-point", "not tested here", why="no camera localiser or no ground truth ran")]
-    best = max(cams, key=lambda c: (summary.success_rate[c], summary.spl[c]))
-    row = summary.loc[best]
-    text = (f"From about {video_s:.0f} s of hand-held video and a laser scan, the best camera localiser, "
-            f"{best}, reaches {100 * row.success_rate:.0f} % of {n} goals (SPL {row.spl:.2f}) against "
+    networks = [c for c in cams if "network" in c]
+    if not networks or not np.isfinite(truth):
+        return [floor, Verdict.of("point-to-point", "not tested here", why="no network localiser or no ground truth ran")]
+
+    def best(names: list[str]) -> str:
+        return max(names, key=lambda c: (summary.success_rate[c], summary.spl[c]))
+
+    net, top = best(networks), best(cams)
+    row = summary.loc[net]
+    text = (f"From about {video_s:.0f} s of hand-held video and a laser scan, the best localiser that uses the network, "
+            f"{net}, reaches {100 * row.success_rate:.0f} % of {n} goals (SPL {row.spl:.2f}) against "
             f"{100 * truth:.0f} % with perfect localisation; "
             + "; ".join(f"{c}: {100 * summary.success_rate[c]:.0f} %, SPL {summary.spl[c]:.2f}" for c in cams) + ".")
+    if top != net:
+        text += (f" The best camera localiser built from the same capture, {top}, does not use the network and reaches "
+                 f"{100 * summary.success_rate[top]:.0f} %.")
     if few:
         word, why = "inconclusive", f"{n} episode(s), fewer than {min_episodes}"
     elif truth < 0.5:
         word, why = "inconclusive", "even perfect localisation reaches fewer than half the goals"
     elif row.success_rate >= 0.5 and truth - row.success_rate <= 0.25:
-        word, why = "confirmed", "a camera localiser built from the capture reaches half the goals, within 25 points of perfect"
+        word, why = "confirmed", "a localiser using the network reaches half the goals, within 25 points of perfect"
     else:
-        word, why = "refuted", "no camera localiser built from the capture reaches half the goals within 25 points of perfect"
-    return [floor, Verdict.of("point-to-point", word, text, why=why, extra={"localiser": best})]
+        word, why = "refuted", "no localiser using the network reaches half the goals within 25 points of perfect"
+    return [floor, Verdict.of("point-to-point", word, text, why=why, extra={"localiser": net, "best_camera": top})]
+
+
+def goal_sentence(summary: pd.DataFrame, camera_localisers: list[str], success: float = 0.9, spl: float = 0.8,
+                  min_pairs: int = 20) -> str:
+    """Issue 23's goal for a camera-only localiser (≥ ``success`` of the goals and SPL ≥ ``spl``
+    over ≥ ``min_pairs`` start–goal pairs) against the best camera localiser of the table: met,
+    or missed and by how much, as a sentence."""
+    cams = [c for c in camera_localisers if c in summary.index]
+    if not cams:
+        return "No camera localiser ran."
+    top = max(cams, key=lambda c: (summary.success_rate[c], summary.spl[c]))
+    r, n = summary.loc[top], int(summary.loc[top, "episodes"])
+    met = r.success_rate >= success and r.spl >= spl and n >= min_pairs
+    gaps = [f"{100 * (success - r.success_rate):.0f} points of success"] if r.success_rate < success else []
+    gaps += [f"{spl - r.spl:.2f} of SPL"] if r.spl < spl else []
+    gaps += [f"{min_pairs - n} start–goal pairs"] if n < min_pairs else []
+    return (f"The goal for a localiser built from the capture alone — at least {100 * success:.0f} % of the goals and "
+            f"SPL {spl:g} over {min_pairs} or more start–goal pairs — is **{'met' if met else 'missed'}** by its best, "
+            f"{top} ({100 * r.success_rate:.0f} %, SPL {r.spl:.2f}, {n} pairs)"
+            + ("." if met else f", short by {' and '.join(gaps)}."))
