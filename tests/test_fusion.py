@@ -264,3 +264,33 @@ def test_structure_and_refined_fixes_localise_only_every_nth_frame():
     assert [refined(Frame(), belief) is not None for _ in range(4)] == [True, False, True, False]
     with pytest.raises(ValueError, match="every must be a positive number"):
         StructureFixes(structure, every=0)
+
+
+def test_a_filter_fed_every_few_frames_is_localised_between_its_fixes():
+    """With fixes on every 3rd frame, an accepted fix keeps the filter localised through the two
+    frames without one (it would otherwise never say so, and a robot waiting for it would spin
+    until its time ran out); a failed attempt ends it."""
+    from geoloss.navigation.fusion import CameraParticleFilter
+
+    truth = np.array([1.0, 2.0, 0.5])
+
+    class EveryThird:
+        every = 3
+
+        def __init__(self):
+            self.frames, self.fail = 0, False
+
+        def __call__(self, frame, belief):
+            self.frames += 1
+            if (self.frames - 1) % 3 or self.fail:
+                return None
+            return truth.copy()
+
+    fixes = EveryThird()
+    loc = CameraParticleFilter(fixes, 0.05, 0.05, seed=0)
+    loc.reset(truth)
+    states = [loc.update(np.zeros(3), None, truth) is not None and loc.localised for _ in range(6)]
+    assert states == [True] * 6
+    fixes.fail = True  # frame 7 is an attempt, and it fails
+    loc.update(np.zeros(3), None, truth)
+    assert not loc.localised

@@ -82,5 +82,5 @@ notebooks:
   0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600}
   3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600}
   3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600}
-  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 600, robot_views: 500, retrieval_places: 60, n_tasks: 20}
+  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 600, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20}
   your-own-room: {n_sequences: 5, frames: 30, camera_scale: 0.25, iterations: 600}

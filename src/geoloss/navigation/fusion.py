@@ -262,20 +262,24 @@ class CameraParticleFilter:
     :class:`NetworkFixes`, :class:`RefinedFixes`, :class:`StructureFixes`) fused with the
     odometry by a :class:`VisualFixFilter` (its options: ``filter_options``); the localisers'
     interface. ``accepted_last``: whether the last frame gave a fix the filter accepted;
-    ``localised``: it did, and the cloud's spread is under ``localised_m`` (what
-    :func:`~geoloss.navigation.navigate.navigate` waits for before it drives, with
-    ``localise_first``). Until the first fix the estimate is NaN."""
+    ``localised``: a fix was accepted within the last ``recent`` frames (fixes that come only
+    every few frames, :class:`RefinedFixes`' ``every``, leave frames without any) and the
+    cloud's spread is under ``localised_m`` (what :func:`~geoloss.navigation.navigate.navigate`
+    waits for before it drives, with ``localise_first``). Until the first fix the estimate is NaN."""
 
     def __init__(self, fixes: Any, sigma_p: float, sigma_h: float, seed: int = 0,
                  localised_m: float = 0.3, name: str = "camera + odometry (particle filter)",
-                 **filter_options: Any) -> None:
+                 recent: int | None = None, **filter_options: Any) -> None:
         self.fixes, self.seed, self.localised_m, self.name = fixes, seed, localised_m, name
+        # by default as many frames as the fixes' spacing: the last attempt decides
+        self.recent = int(recent if recent is not None else getattr(fixes, "every", 1))
         self.options = {"sigma_p": sigma_p, "sigma_h": sigma_h, **filter_options}
 
     def reset(self, start: np.ndarray) -> None:  # the true start is not the camera's to know
         self.filter = VisualFixFilter(seed=self.seed, **self.options)
         self.last: np.ndarray | None = None
         self.accepted_last = False
+        self._since_accepted = np.inf  # frames since the last accepted fix
 
     def update(self, odometry: np.ndarray, frame: Any, truth: np.ndarray) -> np.ndarray:
         odometry = np.asarray(odometry, float)
@@ -285,11 +289,13 @@ class CameraParticleFilter:
         belief = self.filter.estimate() if self.filter.initialised else None
         fix = self.fixes(frame, belief)
         self.accepted_last = fix is not None and self.filter.correct(fix)
+        self._since_accepted = 0 if self.accepted_last else self._since_accepted + 1
         return self.filter.estimate() if self.filter.initialised else np.full(3, np.nan)
 
     @property
     def localised(self) -> bool:
-        return bool(self.accepted_last and self.filter.spread() < self.localised_m)
+        return bool(self._since_accepted < self.recent and self.filter.initialised
+                    and self.filter.spread() < self.localised_m)
 
 
 class NetworkParticleFilter(CameraParticleFilter):

@@ -110,7 +110,7 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     collision); ``plan_map``: inflated further (a margin the planner keeps). The camera renders
     every ``camera_every`` control steps of ``dt`` s (5 Hz by default); between frames the
     belief moves with the odometry. The episode ends at ``max_time`` (default 20 s plus 3× the
-    shortest path at top speed) or after ``max_collisions`` blocked steps (stuck against a wall:
+    shortest path at top speed, plus ``localise_first``) or after ``max_collisions`` blocked steps (stuck against a wall:
     a failure, as a benchmark's step limit would make it). ``localise_first`` (s): before
     driving, the robot turns on the spot at ``search_turn`` rad/s until the localiser says it
     is localised (its ``localised`` attribute; one without is always) or that long has passed
@@ -118,7 +118,8 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
     leaves the path before the first good one (the time counts towards the episode's)."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     shortest = shortest_length(robot_map, start[:2], goal)
-    max_time = max_time if max_time is not None else 20.0 + 3.0 * shortest / KOBUKI.v_max
+    # the time allowed to localise first is on top of the drive's own
+    max_time = max_time if max_time is not None else 20.0 + 3.0 * shortest / KOBUKI.v_max + localise_first
     robot = Robot(robot_map, tuple(start), noise=noise, seed=seed)
     localiser.reset(start)
     frame = kinect.view(robot.pose)
