@@ -110,19 +110,29 @@ def test_bad_options_are_refused():
         VisualFixFilter(sigma_p=0)
 
 
-def test_the_robot_turns_on_the_spot_until_its_localiser_is_localised():
+def _empty_room():
+    """A walled 6 m × 6 m room's robot and planner maps (inflated by the Kobuki's radius, and
+    by 0.1 m more)."""
     from geoloss.navigation.floormap import FREE, FloorMap
-    from geoloss.navigation.navigate import navigate
     from geoloss.navigation.robot import KOBUKI
 
     cells = np.full((120, 120), FREE, np.uint8)
     cells[[0, -1], :] = cells[:, [0, -1]] = 1
     floor = FloorMap(cells, 0.05, (0.0, 0.0))
-    robot_map, plan_map = floor.inflate(KOBUKI.radius), floor.inflate(KOBUKI.radius + 0.1)
+    return floor.inflate(KOBUKI.radius), floor.inflate(KOBUKI.radius + 0.1)
 
-    class Blind:
-        def view(self, pose, previous=None):
-            return None
+
+class Blind:
+    """A camera that sees nothing (the localisers below ignore the frame)."""
+
+    def view(self, pose, previous=None):
+        return None
+
+
+def test_the_robot_turns_on_the_spot_until_its_localiser_is_localised():
+    from geoloss.navigation.navigate import navigate
+
+    robot_map, plan_map = _empty_room()
 
     class Slow:  # knows the truth, but says it is localised only from its 6th frame on
         name = "slow"
@@ -201,18 +211,9 @@ def test_a_localiser_without_a_belief_yet_is_waited_for_not_taken_as_arrived():
     """A camera localiser's estimate is NaN until its first fix: the robot turns on the spot
     meanwhile (``localise_first``), then drives; given no time to wait it stays put and fails
     (it cannot plan from nowhere) instead of counting a NaN distance as arrived."""
-    from geoloss.navigation.floormap import FREE, FloorMap
     from geoloss.navigation.navigate import navigate
-    from geoloss.navigation.robot import KOBUKI
 
-    cells = np.full((120, 120), FREE, np.uint8)
-    cells[[0, -1], :] = cells[:, [0, -1]] = 1
-    floor = FloorMap(cells, 0.05, (0.0, 0.0))
-    robot_map, plan_map = floor.inflate(KOBUKI.radius), floor.inflate(KOBUKI.radius + 0.1)
-
-    class Blind:
-        def view(self, pose, previous=None):
-            return None
+    robot_map, plan_map = _empty_room()
 
     class LateFix:  # no belief for its first 4 frames, then the truth
         name = "late"
