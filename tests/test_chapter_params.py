@@ -208,3 +208,37 @@ def test_a_solution_check_cell_passes_on_its_own(chapter, index, source):
     """Each check runs in a fresh namespace (it imports what it uses), so a reader can run it
     alone in JupyterLab; the book's smoke build runs it again in place."""
     exec(compile(source, f"{chapter}.ipynb cell {index}", "exec"), {"__name__": "__check__"})
+
+
+#: the parameters that make a chapter's Chess runs the same runs (the step cache's key) as 2.1's
+CHESS_RUN = ("iterations", "n_crops", "training", "training_options")
+
+
+@pytest.mark.parametrize("profile", ["smoke", "book", "paper"])
+def test_the_chapters_reusing_2_1s_chess_runs_resolve_the_same_run_parameters(profile, monkeypatch):
+    """2.2 (its β curve at the preset's β), 2.3 (its Chess column) and 4.1 (the networks it
+    refines) read chapter 2.1's Chess runs from the step cache: under each profile the four
+    chapters must resolve the same run parameters, and the same Chess frame scale, or each
+    would train its own (the book's hour) and compare other networks than 2.1's. (At ``paper``
+    2.3 trains the thesis' 300 000 iterations of its Experiment 2.3, not 2.1's 30 000, on
+    purpose: there its iterations are left out.)"""
+    from geoloss.book import BookLayout, notebook_parameters
+    from geoloss.chapter_params import declared, resolved_parameters
+
+    monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
+    layout = BookLayout.default()
+
+    def resolved(chapter):
+        defaults = {n: d.default for n, d in declared(layout.notebooks / f"{chapter}.ipynb").items()}
+        return resolved_parameters(chapter, {**defaults, **notebook_parameters(profile, chapter, layout)}, layout)
+
+    chapters = {c: resolved(c) for c in ("2.1-loss-formulations", "2.2-hyperparameters",
+                                         "2.3-benchmark", "4.1-refinement")}
+    runs = {c: {k: v[k] for k in CHESS_RUN
+                if not (profile == "paper" and c == "2.3-benchmark" and k == "iterations")}
+            for c, v in chapters.items()}
+    first = runs["2.1-loss-formulations"]
+    assert all(r == {k: first[k] for k in r} for r in runs.values()), runs
+    scales = {c: (v["frame_scales"].get("chess") if c == "2.3-benchmark" else v["frame_scale"])
+              for c, v in chapters.items()}
+    assert len(set(scales.values())) == 1, scales

@@ -23,6 +23,8 @@ notebooks:
     theta_ids: ["6"]
     reduction_ids: ["6"]   # the proposed loss (paper: ID 0 too); the book's hour
     iterations: 600      # the training preset cpu-shared (every chapter's default); 2.2 draws the learning curve
+    n_crops: 3           # PoseNet's random 224 crops: each training frame's centre crop and two random ones
+                         # (the README's performance table: what they buy against the centre crop alone)
   2.2-hyperparameters:
     frame_scale: 0.25
     seeds: [0, 1, 2]
@@ -30,6 +32,7 @@ notebooks:
     beta_scales: [1.0, 0.1, 0.01, 0.003, 0.001, 0.0003]   # 3.5 decades; 1 and 0.003 are 2.1's runs
     curve_budgets: [150, 300, 1200]
     iterations: 600
+    n_crops: 3           # chapter 2.1's runs (the same Chess features)
   2.3-benchmark:
     # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1; the whole book ≤ 1 h): the six
     # scenes of tab:cumhists — University's Meeting, Kitchen, Conference and Coffee Room (the
@@ -44,6 +47,7 @@ notebooks:
     max_queries: 30
     seeds: [0, 1, 2]
     iterations: 600
+    n_crops: 3           # chapter 2.1's (its Chess runs are 2.1's)
     cost_batch: 32
     cost_batches: [1, 32]
     cost_runs: 3
@@ -51,6 +55,7 @@ notebooks:
   4.1-refinement:
     frame_scale: 0.25
     iterations: 600
+    n_crops: 3           # chapter 2.1's Chess networks
     max_queries: 100
     scan_stations: 6
     scan_face_px: 160
