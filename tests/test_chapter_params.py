@@ -64,6 +64,33 @@ def test_a_wrong_type_or_an_unknown_name_stops_the_chapter_with_one_line(monkeyp
         resolved_parameters(chapter, {**defaults, "profile": "mine"}, LAYOUT)
 
 
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_papermill_reads_every_declared_parameter_with_its_type(chapter):
+    """``papermill --help-notebook`` and papermill's "Passed unknown parameter" warning come from
+    its own reading of the parameters cell, a pattern that drops an annotation with ``|`` in it
+    (``int | None``): such a parameter was missing from the help and warned about when passed.
+    Papermill must find every parameter :func:`declared` finds, with the annotation as written."""
+    from papermill.inspection import _infer_parameters
+    from papermill.iorw import load_notebook_node
+
+    notebook = load_notebook_node(str(LAYOUT.notebooks / f"{chapter}.ipynb"))
+    seen = {p.name: p.inferred_type_name for p in _infer_parameters(notebook)}
+    ours = {name: d.annotation for name, d in declared(LAYOUT.notebooks / f"{chapter}.ipynb").items()}
+    assert seen == ours
+
+
+def test_typing_unions_read_as_the_union_they_spell():
+    from geoloss.chapter_params import Declared
+
+    assert Declared("n", "Optional[int]", None).type == (int | None)
+    assert Declared("s", "Optional[list[str]]", None).type == (list[str] | None)
+    assert Declared("r", "Union[bool, list[str]]", True).type == (bool | list[str])
+    assert check_value(None, Declared("n", "Optional[int]", None).type) is None
+    assert check_value(["a"], Declared("r", "Union[bool, list[str]]", True).type) == ["a"]
+    with pytest.raises(TypeError):
+        check_value("12", Declared("n", "Optional[int]", None).type)
+
+
 def test_values_are_coerced_as_yaml_and_papermill_write_them(monkeypatch):
     monkeypatch.delenv("GEOLOSS_PROFILE", raising=False)
     assert check_value(1, float) == 1.0 and isinstance(check_value(1, float), float)

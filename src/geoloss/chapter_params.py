@@ -63,8 +63,8 @@ _NAMES: dict[str, Any] = {"int": int, "float": float, "str": str, "bool": bool, 
 
 
 def _evaluate(annotation: str) -> Any:
-    """The type an annotation writes (``list[int] | None``), read from its syntax tree — never
-    evaluated: a notebook is the user's text."""
+    """The type an annotation writes (``Optional[list[int]]``, ``list[int] | None``), read from
+    its syntax tree — never evaluated: a notebook is the user's text."""
 
     def build(node: ast.expr) -> Any:
         if isinstance(node, ast.Name) and node.id in _NAMES:
@@ -76,12 +76,22 @@ def _evaluate(annotation: str) -> Any:
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitOr):
             left, right = build(node.left), build(node.right)
             return typing.Union[left, type(None) if right is None else right]  # noqa: UP007 - built at run time
+        if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id in ("Optional", "Union"):
+            # papermill reads a parameter's annotation with a pattern that stops at "|", so the
+            # chapters spell a union the typing way: Optional[int], Union[bool, list[str]]
+            inner = node.slice.elts if isinstance(node.slice, ast.Tuple) else [node.slice]
+            args = [type(None) if a is None else a for a in (build(e) for e in inner)]
+            if node.value.id == "Optional":
+                if len(args) != 1:
+                    raise GeolossError(f"cannot read the annotation {annotation!r} (Optional takes one type)")
+                args.append(type(None))
+            return typing.Union[tuple(args)]  # noqa: UP007 - built at run time
         if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id in ("list", "dict", "tuple"):
             inner = node.slice.elts if isinstance(node.slice, ast.Tuple) else [node.slice]
             args = tuple(build(e) for e in inner)
             return _NAMES[node.value.id][args if len(args) > 1 else args[0]]
         raise GeolossError(f"cannot read the annotation {annotation!r} (use int, float, str, bool, "
-                           "list[...], dict[...], tuple[...], X | None)")
+                           "list[...], dict[...], tuple[...], Optional[...], Union[...], X | None)")
 
     try:
         return build(ast.parse(annotation, mode="eval").body)
