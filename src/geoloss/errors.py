@@ -93,3 +93,39 @@ def reporting_disk_full(what: str, path: str | Path, needed: int | None = None,
             raise (DiskFullError(what, path, needed) if hint is None
                    else DiskFullError(what, path, needed, hint)) from None
         raise
+
+
+#: why a pool of spawned worker processes breaks, and what to do (:class:`WorkersDied`)
+WORKERS_DIED_HINT = (
+    "worker processes cannot run it: killed for memory, or started from a script whose top-level "
+    "code is not under `if __name__ == \"__main__\":` (every spawned worker imports the script and "
+    "re-runs it); guard the script's code, or pass workers=1")
+
+
+class WorkersDied(GeolossError):
+    """A pool of spawned worker processes broke (``BrokenProcessPool``): one line naming the work
+    and :data:`WORKERS_DIED_HINT`."""
+
+    def __init__(self, what: str):
+        super().__init__(f"{what}: {WORKERS_DIED_HINT}")
+
+
+def require_main_guard(what: str) -> None:
+    """Raise :class:`WorkersDied` before spawning worker processes from a script that has no
+    top-level ``if __name__ == "__main__":``: each spawned worker imports the script and re-runs
+    it, so the pool cannot start (a worker given a large initial state then hangs its parent
+    instead of failing). Interactive sessions, ``-c``, notebooks and guarded scripts pass."""
+    import ast
+    import sys
+
+    path = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not path or not str(path).endswith(".py"):
+        return
+    try:
+        tree = ast.parse(Path(path).read_text())
+    except (OSError, SyntaxError, ValueError):
+        return
+    for node in tree.body:
+        if isinstance(node, ast.If) and "__name__" in ast.unparse(node.test) and "__main__" in ast.unparse(node.test):
+            return
+    raise WorkersDied(f"{what}, started from {path}")

@@ -40,6 +40,7 @@ import pandas as pd
 from geoloss import datasets, evaluate
 from geoloss.cache import cached_dir, stat_fingerprint
 from geoloss.config import RunConfig
+from geoloss.errors import WorkersDied, require_main_guard
 
 __all__ = ["DaskExecutor", "Executor", "LocalProcesses", "executor", "prepare_features", "run",
            "mc_samples", "read_table", "run_grid", "run_key", "task_key"]
@@ -206,13 +207,18 @@ class LocalProcesses(Executor):
                     yield i, None, _one_line(err)
             return
         from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
         from multiprocessing import get_context
+
+        require_main_guard(f"training on {self.workers} processes")
 
         with ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
                                  initializer=_threads, initargs=(1,)) as pool:
             futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
             for future in as_completed(futures):
                 error = future.exception()
+                if isinstance(error, BrokenProcessPool):  # no run can finish: say why, once
+                    raise WorkersDied(f"training on {self.workers} processes") from None
                 yield (futures[future], None if error else future.result(),
                        _one_line(error) if error else None)
 

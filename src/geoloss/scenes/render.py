@@ -44,10 +44,12 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
 
+from geoloss.errors import WorkersDied, require_main_guard
 from geoloss.geometry import quat_to_matrix
 from geoloss.scenes.cameras import Camera
 from geoloss.scenes.mesh import Scene
@@ -837,8 +839,13 @@ def render_frames(scene: Scene, camera: Camera, poses: Iterable[tuple], *,
             frame = renderer.render(p, q, index, p_open, q_open)
             yield frame if sink is None else sink(frame)
         return
+    what = f"rendering {scene.name} on {workers} processes"
+    require_main_guard(what)
     ctx = mp.get_context("spawn")  # open3d's thread pools do not survive fork
     template = Renderer(scene, camera, options, seed=seed, threads=1)  # pickled without open3d
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(template, sink)) as pool:
-        yield from pool.map(_work, jobs, chunksize=chunksize)
+    try:
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(template, sink)) as pool:
+            yield from pool.map(_work, jobs, chunksize=chunksize)
+    except BrokenProcessPool:
+        raise WorkersDied(what) from None
