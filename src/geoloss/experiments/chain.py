@@ -102,8 +102,6 @@ def with_robot_views(dataset: str | Path, mesh: Any, mapped: FloorMap, camera: A
         return Path(dataset)
     from geoloss.cache import cached_dir, file_fingerprint
     from geoloss.datasets.sevenscenes import write_7scenes_frame, write_7scenes_splits
-    from geoloss.navigation.floormap import FREE
-    from geoloss.navigation.robot import KOBUKI
     from geoloss.navigation.simulate import CAMERA_HEIGHT, floor_pose_to_camera
     from geoloss.refinement import MeshRenderer
 
@@ -118,9 +116,8 @@ def with_robot_views(dataset: str | Path, mesh: Any, mapped: FloorMap, camera: A
             (shutil.copytree if item.is_dir() else shutil.copy2)(item, folder / item.name)
         numbers = [int(s.removeprefix("sequence")) for names in splits.values() for s in names]
         views = max(numbers) + 1
-        cells = np.argwhere(mapped.inflate(KOBUKI.radius).cells == FREE)
         rng = np.random.default_rng(seed)
-        floor_xz = mapped.to_world(cells[rng.integers(len(cells), size=n)])
+        floor_xz = _free_floor(mapped, n, rng)
         renderer = MeshRenderer(mesh, camera)
         for k, ((x, z), h) in enumerate(zip(floor_xz, rng.uniform(-np.pi, np.pi, n), strict=True)):
             p, q = floor_pose_to_camera(np.array([x, z, h]), height)
@@ -129,6 +126,19 @@ def with_robot_views(dataset: str | Path, mesh: Any, mapped: FloorMap, camera: A
         write_7scenes_splits(folder, train, [int(s.removeprefix("sequence")) for s in splits["Test"]])
 
     return cached_dir("chain-sets", key, build, name=f"{dataset.name}-robot-views")
+
+
+def _free_floor(mapped: FloorMap, n: int, rng: np.random.Generator, *, distinct: bool = False) -> np.ndarray:
+    """``n`` floor points (x, z, m) at random free cells of ``mapped`` at least the Kobuki's radius
+    from anything (where a robot-height view may stand); ``distinct``: no cell twice (so at most
+    every such cell)."""
+    from geoloss.navigation.floormap import FREE
+    from geoloss.navigation.robot import KOBUKI
+
+    cells = np.argwhere(mapped.inflate(KOBUKI.radius).cells == FREE)
+    if distinct:
+        return mapped.to_world(cells[rng.choice(len(cells), size=min(n, len(cells)), replace=False)])
+    return mapped.to_world(cells[rng.integers(len(cells), size=n)])
 
 
 class RenderedRetrieval:
@@ -142,15 +152,11 @@ class RenderedRetrieval:
 
     def __init__(self, mesh: Any, mapped: FloorMap, camera: Any, height: float, places: int = 60,
                  headings: int = 12, seed: int = 0) -> None:
-        from geoloss.navigation.floormap import FREE
-        from geoloss.navigation.robot import KOBUKI
         from geoloss.navigation.simulate import floor_pose_to_camera
         from geoloss.photogrammetry.sfm import descriptors_of
         from geoloss.refinement import MeshRenderer
 
-        cells = np.argwhere(mapped.inflate(KOBUKI.radius).cells == FREE)
-        rng = np.random.default_rng(seed)
-        xz = mapped.to_world(cells[rng.choice(len(cells), size=min(places, len(cells)), replace=False)])
+        xz = _free_floor(mapped, places, np.random.default_rng(seed), distinct=True)
         yaws = np.linspace(-np.pi, np.pi, headings, endpoint=False)
         self.poses = np.array([[x, z, h] for x, z in xz for h in yaws])
         renderer = MeshRenderer(mesh, camera)
