@@ -259,7 +259,7 @@ def test_a_full_disk_stops_the_frame_cache_before_its_memmap_is_written(tmp_path
 @pytest.mark.slow
 def test_a_frame_cache_larger_than_the_disk_is_one_line_not_a_sigbus(small_disk, tmp_path):
     """The real thing: ``geoloss train`` with GEOLOSS_CACHE on a 2 MB filesystem, whose frame
-    cache (8 frames at 683×512) needs 8.4 MB. It used to die of SIGBUS (exit 135, no message,
+    cache (the 4 training frames at 683×512) needs 4.2 MB. It used to die of SIGBUS (exit 135, no message,
     a run folder holding only run.json); run as a subprocess, so a SIGBUS cannot take pytest."""
     scene = tmp_path / "scene"
     write_tiny_scene(scene, 4, (64, 48))
@@ -270,7 +270,7 @@ def test_a_frame_cache_larger_than_the_disk_is_one_line_not_a_sigbus(small_disk,
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     line = _one_line_error(proc.stderr)
     assert line.startswith(f"geoloss: error: {small_disk / 'frames'}/frames-")
-    assert "no space left on the device writing the frame cache (needs about 8.4 MB" in line
+    assert "no space left on the device writing the frame cache (needs about 4.2 MB" in line
     assert not [f for f in _files(small_disk) if "." in f]  # no cache file, whole or half
     assert not (tmp_path / "run").exists()
 
@@ -305,7 +305,7 @@ def test_a_full_disk_stops_the_feature_cache_and_names_the_entry(tiny_scene, tmp
     table = datasets.read_dataset(tiny_scene)
     with pytest.MonkeyPatch.context() as mp:  # the frames fit; only the features do not
         mp.setattr(os, "posix_fallocate", lambda fd, offset, length: None)
-        decoded_frames(table["image"], 48, cache_dir=tmp_path / "frames")
+        decoded_frames(table["image"][table["split"] == "test"], 48, cache_dir=tmp_path / "frames")  # the test split's
     with pytest.raises(DiskFullError) as err:
         ft.extract_features(model, table, "test", 48, 32, progress=False, root=tmp_path)
     line = str(err.value)
@@ -327,7 +327,7 @@ def test_too_little_room_for_the_features_stops_after_the_first_batch(tiny_scene
 
     model = models.build("efficientnet-lite0", seed=0, freeze_backbone=True, pretrained=False)
     table = datasets.read_dataset(tiny_scene)
-    decoded_frames(table["image"], 48, cache_dir=tmp_path / "frames")
+    decoded_frames(table["image"][table["split"] == "test"], 48, cache_dir=tmp_path / "frames")  # the test split's
     batches = []
     real = model.features
     monkeypatch.setattr(model, "features", lambda x: batches.append(len(x)) or real(x))

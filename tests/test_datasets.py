@@ -483,21 +483,49 @@ def test_pose_dataset_cache_is_shared_and_skips_decoding(scene, tmp_path, monkey
     table = ds.read_7scenes(root)
     cache = tmp_path / "c"
     first = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+    assert sorted(cache.glob("frames-*.npy")) == [first.cache_path]
+    assert np.load(first.cache_path, mmap_mode="r").shape == (N_FRAMES, 16, 21, 3)  # the split's rows
+    test = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
     frames = sorted(cache.glob("frames-*.npy"))
-    assert frames == [first.cache_path]
-    assert np.load(first.cache_path, mmap_mode="r").shape == (8, 16, 21, 3)
+    assert len(frames) == 2 and test.cache_path != first.cache_path  # one file per split
 
     def no_decoding(*args, **kwargs):
         raise AssertionError("PIL.Image.open called although the cache exists")
 
     monkeypatch.setattr(PIL.Image, "open", no_decoding)
     second = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
-    test = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
-    assert second.cache_path == first.cache_path == test.cache_path
+    again = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
+    assert second.cache_path == first.cache_path and again.cache_path == test.cache_path
     for i in range(len(first)):
         for a, b in zip(first[i], second[i], strict=True):
             assert np.array_equal(a.numpy(), b.numpy())
     assert sorted(cache.glob("frames-*.npy")) == frames and len(list(cache.glob("mean-*"))) == 1
+
+
+def test_a_test_split_of_another_camera_is_a_dataset(scene, tmp_path):
+    """The robot's 4:3 Kinect frames as the test split of a 16:9 hand-held capture (issue 23):
+    each split keeps its own image size; a per-pixel mean image cannot serve both, and says so."""
+    root, poses = scene
+    for i in range(N_FRAMES):  # sequence 2 is the test split
+        PIL.Image.fromarray(rgb_image(10 + i, 48, 27)).save(frame(root, 2, i, "color.png"))
+    table = ds.read_7scenes(root)
+    assert table.attrs["image_size"] == (W, H)  # the training images'
+    cache = tmp_path / "c"
+    train = ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, mean=None, cache_dir=cache)
+    test = ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP,
+                                     mean=np.array([127.0, 127.0, 127.0]), cache_dir=cache)
+    assert (train.width, train.height) == (21, 16) and (test.width, test.height) == (28, 16)
+    img, p, _ = test[3]
+    assert img.shape == (3, CROP, CROP)
+    np.testing.assert_allclose(p.numpy(), poses[2, 3][0], atol=1e-6)
+    expected = np.asarray(PIL.Image.open(frame(root, 2, 3, "color.png")).convert("RGB").resize(
+        (28, 16), PIL.Image.Resampling.BILINEAR), dtype=np.float32)
+    y0, x0 = (16 - CROP) // 2, (28 - CROP) // 2
+    np.testing.assert_allclose(img.numpy(), (expected[y0:y0 + CROP, x0:x0 + CROP] - 127.0).transpose(2, 0, 1),
+                               atol=1e-4)
+    with pytest.raises(DataError, match="per-pixel mean needs one image size") as err:
+        ds.PoseDataset.from_table(table, train=False, short_side=SHORT, crop=CROP, cache_dir=cache)
+    assert str(err.value).startswith(f"{frame(root, 2, 0, 'color.png').absolute()}: ")
 
 
 def test_pose_dataset_cache_key_follows_files(scene, tmp_path):
@@ -541,11 +569,11 @@ def test_pose_dataset_random_crops_are_deterministic(scene, tmp_path):
 def test_pose_dataset_corrupt_image_leaves_no_cache(scene, tmp_path):
     root, _ = scene
     table = ds.read_7scenes(root)
-    bad = Path(table["image"].iloc[5])
+    bad = Path(table["image"].iloc[5])  # a test frame: the test split's frames are decoded
     bad.write_bytes(b"garbage")
     cache = tmp_path / "c"
     with pytest.raises(DataError, match="corrupt") as err:
-        ds.PoseDataset.from_table(table, train=True, short_side=SHORT, crop=CROP, cache_dir=cache)
+        ds.PoseDataset.from_table(table, train=False, mean=None, short_side=SHORT, crop=CROP, cache_dir=cache)
     assert str(bad) in str(err.value)
     assert list(cache.iterdir()) == []
 

@@ -100,7 +100,7 @@ def read_cambridge(root: str | Path, validate: bool = True, decode: bool = False
         if not count:
             raise DataError("split is empty (no line 'ImageFile X Y Z W P Q R' after the header)",
                             path=path)
-    size = validate_images(images, decode, refs) if validate else None
+    size = validate_images(images, decode, refs, splits) if validate else None
     if not validate:
         for img, (path, n) in zip(images, refs, strict=True):
             if not img.is_file():

@@ -98,7 +98,7 @@ def read_colmap(
     seqs = [Path(nm).parts[0] if len(Path(nm).parts) > 1 else "" for nm in names]
     size = None
     if validate:
-        size = validate_images(images, decode)
+        size = validate_images(images, decode, splits=splits)
     else:
         for img in images:
             if not img.is_file():

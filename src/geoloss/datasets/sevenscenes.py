@@ -195,7 +195,7 @@ def read_7scenes(root: str | Path, validate: bool = True, decode: bool = False) 
                 depths.append(None if depth is None else str(depth))
     size = None
     if validate:
-        size = validate_images(images, decode)
+        size = validate_images(images, decode, splits=splits)
         for d in depths:
             if d is not None:
                 check_image(Path(d), decode)

@@ -178,25 +178,37 @@ def check_image(path: Path, decode: bool, where: Path | None = None,
     return size
 
 
-def check_sizes(images: Sequence[Path], sizes: Sequence[tuple[int, int]]) -> tuple[int, int]:
-    """The common (width, height); DataError naming the first image whose size differs."""
-    for img, size in zip(images, sizes, strict=True):
-        if size != sizes[0]:
-            raise DataError(
-                f"image is {size[0]}x{size[1]} but {images[0]} is {sizes[0][0]}x{sizes[0][1]}"
-                " (all images of a scene must have the same size)",
-                path=img,
-            )
-    return sizes[0]
+def check_sizes(images: Sequence[Path], sizes: Sequence[tuple[int, int]],
+                splits: Sequence[str] | None = None) -> tuple[int, int]:
+    """The (width, height) of the training images (of the first split without them); DataError
+    naming the first image whose size is not its split's usual one (the most common). Splits may
+    differ: a test split of another camera (a robot's Kinect beside a hand-held training capture)
+    is a dataset."""
+    from collections import Counter
+
+    groups = ["all"] * len(images) if splits is None else [str(s) for s in splits]
+    usual = {g: Counter(sz for sz, gg in zip(sizes, groups, strict=True) if gg == g).most_common(1)[0]
+             for g in dict.fromkeys(groups)}
+    for img, size, group in zip(images, sizes, groups, strict=True):
+        (w, h), n = usual[group]
+        if size != (w, h):
+            of = "the scene's" if splits is None else f"its split's ({group})"
+            raise DataError(f"image is {size[0]}x{size[1]} but {n} of {of} images are {w}x{h} "
+                            f"(all images of {'a scene' if splits is None else 'a split'} must have the same size)",
+                            path=img)
+    return usual["train"][0] if "train" in usual else usual[groups[0]][0]
 
 
 def validate_images(images: Sequence[Path], decode: bool,
-                     refs: Sequence[tuple[Path, int]] | None = None) -> tuple[int, int] | None:
+                    refs: Sequence[tuple[Path, int]] | None = None,
+                    splits: Sequence[str] | None = None) -> tuple[int, int] | None:
+    """Check every image (:func:`check_image`) and their sizes per split (:func:`check_sizes`);
+    the training images' (width, height)."""
     if not images:
         return None
     sizes = [check_image(img, decode, *(refs[i] if refs else (None, None)))
              for i, img in enumerate(images)]
-    return check_sizes(images, sizes)
+    return check_sizes(images, sizes, splits)
 
 
 def read_text(path: Path, what: str = "file") -> str:

@@ -1,8 +1,9 @@
 """Pose datasets for torch: decoded frames cached once, PoseNet preprocessing, seeded crops.
 
-* :func:`decoded_frames` — a cached step: every image of a table decoded, resized (shorter side
-  ``short_side``, bilinear) and stored as one N×H×W×3 uint8 ``.npy`` (atomically), keyed by the
-  images' paths, sizes, modification times and ``short_side``; returns its path.
+* :func:`decoded_frames` — a cached step: images (a split of a table) decoded, resized (shorter
+  side ``short_side``, bilinear) and stored as one N×H×W×3 uint8 ``.npy`` (atomically), keyed by
+  the images' paths, sizes, modification times and ``short_side``; returns its path. One file per
+  split, so a test split may come from another camera than the training split.
 * :func:`mean_image` — the mean image (3×H×W, float32, 0..255) of some rows of such a file, cached
   beside it.
 * :class:`PoseDataset` — a map-style dataset over such a file.
@@ -120,7 +121,7 @@ def _build_frames(images: Sequence[str], short_side: int, final: Path, progress:
                 out = _reserved_memmap(tmp, final, (len(images), h, w, 3))
             elif (w, h) != size:
                 raise DataError(f"image is {rgb.size[0]}x{rgb.size[1]}, unlike {first}; all "
-                                "images of a dataset must have the same size", path=img)
+                                "images of a split must have the same size", path=img)
             assert out is not None
             out[i] = np.asarray(rgb.resize((w, h), Image.Resampling.BILINEAR))
         assert out is not None
@@ -171,10 +172,10 @@ class PoseDataset:
     float) of the table's training rows after resizing, cached; an array of shape (3,), (3,1,1)
     or (3,H,W) in 0..255 units; or ``None``.
 
-    The decoded, resized frames of *all* rows of ``table`` are one N×H×W×3 uint8 ``.npy``
-    (``frames``, the output of the cached step :func:`decoded_frames`), so a train and a test
-    dataset of the same table share it and later runs decode no PNG; :meth:`from_table` runs
-    that step (and :func:`mean_image`) and builds the dataset. It is duck-typed
+    The decoded, resized frames of the dataset's rows are one N×H×W×3 uint8 ``.npy``
+    (``frames``, the output of the cached step :func:`decoded_frames`; one per split, so splits
+    may differ in image size — a test split of another camera), so later runs decode no PNG;
+    :meth:`from_table` runs that step (and :func:`mean_image`) and builds the dataset. It is duck-typed
     (``__len__``/``__getitem__``), so that importing this module does not import torch; it works
     with :class:`torch.utils.data.DataLoader`.
     """
@@ -212,8 +213,9 @@ class PoseDataset:
         self.cache_path = Path(frames)
         self._frames: np.ndarray | None = None
         n, self.height, self.width, _ = self._array().shape
-        if n != len(table):
-            raise ValueError(f"{self.cache_path} holds {n} frames, the table {len(table)} rows")
+        if n != len(self.rows):
+            raise ValueError(f"{self.cache_path} holds {n} frames, the {self.split!r} rows are "
+                             f"{len(self.rows)}")
         self.short_side = min(self.height, self.width)
         if self.crop > min(self.height, self.width):
             raise ValueError(f"crop {self.crop} exceeds the resized image {self.width}x{self.height}")
@@ -243,14 +245,29 @@ class PoseDataset:
         ``None``) and build the dataset."""
         if len(table) == 0:
             raise ValueError("empty table")
-        frames = decoded_frames(table["image"], short_side, cache_dir, progress)
+        chosen = split or ("train" if train else "test")
+        splits = table["split"].to_numpy()
+        rows = np.arange(len(table)) if chosen == "all" else np.flatnonzero(splits == chosen)
+        if not len(rows):
+            raise ValueError(f"the table has no {chosen!r} rows")
+        # one frame file per split: the splits of a dataset may come from different cameras
+        images = table["image"].to_numpy()
+        frames = decoded_frames(images[rows], short_side, cache_dir, progress)
         if isinstance(mean, str):
             if mean != "dataset":
                 raise ValueError(f"mean must be 'dataset', an array or None, got {mean!r}")
-            train_rows = np.flatnonzero(table["split"].to_numpy() == "train")
+            train_rows = np.flatnonzero(splits == "train")
             if not len(train_rows):
                 raise ValueError("mean='dataset' needs training rows in the table")
-            mean = mean_image(frames, train_rows)
+            train_frames = frames if chosen == "train" else \
+                decoded_frames(images[train_rows], short_side, cache_dir, progress)
+            mean = mean_image(train_frames, np.arange(len(train_rows)))
+            size = np.load(frames, mmap_mode="r").shape[1:3]
+            if mean.shape[1:] != size:
+                raise DataError(f"the mean image of the training frames is {mean.shape[2]}x{mean.shape[1]} "
+                                f"but the {chosen!r} frames are {size[1]}x{size[0]} (resized): a per-pixel "
+                                "mean needs one image size in every split; use a per-channel mean "
+                                "(EfficientNet-Lite0's)", path=images[rows[0]])
         return cls(table, frames, train, crop, None if mean is None else np.asarray(mean), seed,
                    split=split, scale=scale)
 
@@ -301,7 +318,7 @@ class PoseDataset:
         i = int(i) % len(self)
         y0, x0 = (int(v) for v in self.offsets_N2[i])
         c = self.crop
-        img_HW3 = self._array()[self.rows[i], y0:y0 + c, x0:x0 + c]
+        img_HW3 = self._array()[i, y0:y0 + c, x0:x0 + c]
         img_3HW = np.asarray(img_HW3, dtype=np.float32).transpose(2, 0, 1)
         if self.mean_3HW is not None:
             img_3HW = img_3HW - self.mean_3HW[:, y0:y0 + c, x0:x0 + c]
