@@ -2,13 +2,14 @@
 
     python benchmarks/localise.py [--scene chess] [--frame-scale 0.5] [--seeds 0 1 2]
                                   [--iterations 1500] [--regimes thesis-heads pooled spatial shared]
-                                  [--ids 0 6] [--beta-scales 1 0.03 0.003]
+                                  [--ids 0 6] [--beta-scales 1 0.03 0.003] [--n-crops 1 3]
                                   [--curve 190 375 750 1500] [--workers 2] [--json]
 
 Renders (or reads from the cache) the synthetic stand-in for a 7Scenes scene at ``--frame-scale``
 of the thesis' image counts, extracts the frozen EfficientNet-Lite0 features once, then trains
 ``--ids`` (default ID 0, PoseNet's default loss, and ID 6, the proposed loss) for every seed under
-each regime and each ``--beta-scales`` factor k of PoseNet's β (β_i → k·β_i; 1 = the thesis';
+each regime, each ``--n-crops`` (training crops per frame: 1 the centre crop, more PoseNet's
+random 224 crops besides) and each ``--beta-scales`` factor k of PoseNet's β (β_i → k·β_i; 1 = the thesis';
 default: the regime's own, the ``cpu-shared`` preset's 0.003 for ``shared``, else 1):
 
 * ``thesis-heads``: PoseNet's pooled-feature final head, Adam 1e-4, constant rate (the thesis'
@@ -86,6 +87,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--iterations", type=int, default=1500)
     ap.add_argument("--batch-size", type=int, default=75)
+    ap.add_argument("--n-crops", type=int, nargs="+", default=[1],
+                    help="training crops per frame in the feature cache (1: the centre crop; "
+                         "more: PoseNet's random 224 crops besides), one study per value")
     ap.add_argument("--regimes", nargs="+", choices=list(REGIMES), default=list(REGIMES))
     ap.add_argument("--ids", nargs="+", default=["0", "6"], help="loss IDs to train")
     ap.add_argument("--beta-scales", type=float, nargs="+", default=None,
@@ -103,14 +107,15 @@ def main() -> None:
                     "iterations": args.iterations, "dataset_seconds": round(prepared_s, 1),
                     "regimes": {}}
     last = None
-    for name in args.regimes:
-        base = RunConfig(**{**REGIMES[name], "dataset": str(dataset),
+    for name, crops in ((n, c) for n in args.regimes for c in args.n_crops):
+        base = RunConfig(**{**REGIMES[name], "dataset": str(dataset), "n_crops": crops,
                             "iterations": args.iterations, "batch_size": args.batch_size})
         t = time.perf_counter()
         regression.prepare_features(base, progress=not args.json)
         features_s = time.perf_counter() - t
         for scale in args.beta_scales or [base.beta_scale]:
             key = name if scale == base.beta_scale else f"{name} beta×{scale:g}"
+            key += f" crops×{crops}" if len(args.n_crops) > 1 or crops != 1 else ""
             t = time.perf_counter()
             results = regression.run_study(regression.study(base, args.ids, args.seeds,
                                                             beta_scale=scale),
