@@ -295,3 +295,43 @@ def test_a_filter_fed_every_few_frames_is_localised_between_its_fixes():
     fixes.fail = True  # frame 7 is an attempt, and it fails
     loc.update(np.zeros(3), None, truth)
     assert not loc.localised
+
+
+def test_a_camera_localiser_runs_on_a_recording_open_loop():
+    """``camera_trace`` (the hallway's camera column, beside ``amcl_trace``): a drive along a line
+    whose odometry drifts, fixes from the frames every 4th frame (the true pose, one of them 3 m
+    off): the localiser has no estimate before its first fix, then follows the truth to within a
+    few cm at the end, the outlier rejected; ``amcl_summary`` reads its trace."""
+    from geoloss.experiments.navigation import amcl_summary, camera_trace
+    from geoloss.navigation.bags import DriveRecording
+    from geoloss.navigation.fusion import CameraParticleFilter
+
+    n = 60
+    t = np.arange(n) / 3.0
+    truth = np.stack([np.linspace(14.0, 30.0, n), np.full(n, 2.0), np.zeros(n)], axis=1)
+    odometry = truth.copy()
+    odometry[:, 0] = 14.0 + (truth[:, 0] - 14.0) * 1.05  # 5 % too long
+    odometry[:, 2] = np.linspace(0.0, 0.1, n)  # and turning slowly
+    images = [np.full((4, 4, 3), i, np.uint8) for i in range(n)]
+    recording = DriveRecording(t, odometry, truth, t, images, None, {}, ground_truth_times_s=t)
+
+    class FromTheFrame:
+        every = 4
+
+        def __call__(self, frame, belief):
+            i = int(frame[0, 0, 0])
+            if i % 4 != 2:
+                return None
+            fix = truth[i].copy()
+            if i == 30:
+                fix[1] += 3.0  # a wrong fix, the hallway's other end of a symmetry
+            return fix
+
+    trace = camera_trace(CameraParticleFilter(FromTheFrame(), 0.05, 0.03, seed=0), recording)
+    assert list(trace.columns) == ["t", "accepted", "spread_m", "error_m", "yaw_error_deg"]
+    assert trace.error_m.iloc[:2].isna().all() and trace.error_m.iloc[2:].notna().all()
+    assert not trace.accepted.iloc[30] and trace.accepted.iloc[34]
+    assert trace.error_m.iloc[-1] < 0.1 and trace.error_m.iloc[31:34].max() < 0.5
+    summary = amcl_summary({"hallway": trace})
+    assert summary.loc["hallway", "final_error_m"] == pytest.approx(trace.error_m.iloc[-1])
+    assert "final_clusters" not in summary

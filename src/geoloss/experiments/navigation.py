@@ -47,7 +47,7 @@ from geoloss.navigation.simulate import Drive, Kinect, drive_from_trajectory, fl
 from geoloss.scenes import trajectories
 from geoloss.verdicts import Verdict
 
-__all__ = ["NAV_SCENE", "amcl_summary", "amcl_trace", "amcl_verdict", "hallway_centre", "kidnap_verdict", "kidnapped", "closed_loop", "compound_paths", "floor_maps",
+__all__ = ["NAV_SCENE", "amcl_summary", "amcl_trace", "camera_trace", "amcl_verdict", "hallway_centre", "kidnap_verdict", "kidnapped", "closed_loop", "compound_paths", "floor_maps",
            "closed_loop_verdict", "compound_table", "find_recordings", "compound_verdict", "localiser_network", "network_table", "path_tables", "record_drives", "regress_recording", "simple_paths", "line_verdict", "mean_training_pose", "spin_verdict", "uniform_scan",
            "floor_extent_m", "yaw_bins_verdict", "THESIS_SCENE_EXTENT_UNITS"]
 
@@ -432,6 +432,36 @@ def amcl_trace(floor: FloorMap, recording, initial: str = "uniform", regressed: 
     return pd.DataFrame(rows)
 
 
+def camera_trace(localiser: Any, recording) -> pd.DataFrame:
+    """A camera localiser (:class:`~geoloss.navigation.fusion.CameraParticleFilter`, or anything
+    with ``reset(start)``, ``update(odometry, frame, truth) -> (x, z, h)`` and ``accepted_last``)
+    run on a recording's images and ``/odom`` — a simulated bag or a real robot's, open loop, as
+    :func:`amcl_trace` runs AMCL on its scans. Per image: ``t``, whether the frame's fix was
+    accepted, the spread of the filter's cloud (m, where it has one) and, where the bag has ground
+    truth, the pose error (m, °; NaN before the first fix). The start is not given: the
+    localiser finds it from the frames."""
+    from geoloss.navigation import bags
+
+    if recording.images is None:
+        raise ValueError(f"{recording.path}: the recording's images were not decoded")
+    times = recording.image_times_s
+    odometry = bags.poses_at(recording, times, "odometry")
+    truth = bags.poses_at(recording, times, "ground_truth") if recording.ground_truth is not None else None
+    localiser.reset(np.full(3, np.nan))
+    rows = []
+    for i, frame in enumerate(recording.images):
+        est = np.asarray(localiser.update(odometry[i], frame, None if truth is None else truth[i]), float)
+        spread = getattr(getattr(localiser, "filter", None), "spread", None)
+        row = {"t": float(times[i]), "accepted": bool(getattr(localiser, "accepted_last", False)),
+               "spread_m": float(spread()) if spread is not None and np.isfinite(est).all() else math.nan}
+        if truth is not None:
+            row["error_m"] = math.dist(est[:2], truth[i][:2]) if np.isfinite(est).all() else math.nan
+            row["yaw_error_deg"] = abs(math.degrees((est[2] - truth[i][2] + math.pi) % (2 * math.pi) - math.pi)) \
+                if np.isfinite(est).all() else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def kidnapped(first, second, seed: int = 0) -> Drive:
     """A kidnapped-robot drive: trajectory ``first``, then the robot is carried to the start of
     ``second`` and drives it; the wheel odometry never sees the carrying (it continues from
@@ -454,8 +484,9 @@ def amcl_summary(traces: dict[str, pd.DataFrame], settle_s: float = 5.0, converg
     for name, df in traces.items():
         after = df[df.t >= df.t.iloc[0] + settle_s]
         ok = df.error_m < converged_m if "error_m" in df else pd.Series(False, index=df.index)
-        row = {"duration_s": float(df.t.iloc[-1] - df.t.iloc[0]), "final_spread_m": float(df.spread_m.iloc[-1]),
-               "final_clusters": int(df.clusters.iloc[-1])}
+        row = {"duration_s": float(df.t.iloc[-1] - df.t.iloc[0]), "final_spread_m": float(df.spread_m.iloc[-1])}
+        if "clusters" in df:  # AMCL's; a camera's filter (camera_trace) reports none
+            row["final_clusters"] = int(df.clusters.iloc[-1])
         if "error_m" in df:
             row.update(final_error_m=float(df.error_m.iloc[-1]),
                        converged_share=float((after.error_m < converged_m).mean()) if len(after) else float("nan"),
