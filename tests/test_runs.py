@@ -39,6 +39,22 @@ def test_a_failed_run_is_reported_and_the_others_finish(tmp_path, monkeypatch):
         ex.run_study(configs, progress=False)
 
 
+def test_runs_of_every_seed_share_one_cache_of_random_training_crops(tmp_path, monkeypatch):
+    """With ``n_crops`` > 1 the crops are drawn once for the dataset (``regimes.CROP_SEED``), so
+    the three seeds of a study read one feature entry: drawn per run seed, each run extracted its
+    own crops on one core inside its worker (a book build lost 5 minutes to it in chapter 2.1)."""
+    from dataclasses import replace
+
+    base = replace(tiny(tmp_path, monkeypatch), n_crops=2)
+    done, failed = runs.run_grid([base.for_loss("0", s) for s in (0, 1, 2)], workers=1, progress=False)
+    assert len(done) == 3 and failed.empty
+    entries = [p.name for p in (tmp_path / "cache" / "features").iterdir() if "-train-" in p.name]
+    assert len(entries) == 1, entries
+    # and the cache key of such a run says so (a run of the per-seed crops is not reused)
+    key, _ = runs.run_key(base.for_loss("0", 1), runs.read_table(base.dataset))
+    assert key["crop_seed"] == 0 and "crop_seed" not in runs.run_key(replace(base, n_crops=1), runs.read_table(base.dataset))[0]
+
+
 def test_a_dask_task_key_names_the_run_and_differs_per_config(tmp_path, monkeypatch):
     base = tiny(tmp_path, monkeypatch)
     a, b = base.for_loss("6", 0), base.for_loss("6", 0, theta="position")

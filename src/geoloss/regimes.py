@@ -47,6 +47,11 @@ RUN_INFO = "run.json"
 _EXTRA = ("model_seed", "weights")
 
 
+#: the seed of the heads regime's random training crops (``RunConfig.n_crops`` > 1): the crops
+#: belong to the dataset's feature cache, drawn once, not per run — with the run's seed every run
+#: extracted its own crops on one core (about 5 minutes for 2000 Lite0 crops) while the other
+#: worker waited for the same cache entry
+CROP_SEED = 0
 #: ``$GEOLOSS_GOOGLENET_WEIGHTS`` set to this: train GoogLeNet from random weights on purpose
 RANDOM_INIT = "random"
 
@@ -159,7 +164,7 @@ def train_heads(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,
     write_run_info(out_dir, info, resume=resume)
     features = extract_features(model, table, "train", config.short_side, config.crop,
                                 extract_batch_size, progress, n_crops=config.n_crops,
-                                seed=config.seed, root=root, device=resolved_device(config))
+                                seed=CROP_SEED, root=root, device=resolved_device(config))
     if config.start_at_mean:
         model.heads.start_at(features.p_N3.mean(0),
                              torch.from_numpy(chordal_mean(features.q_N4.numpy())).float())

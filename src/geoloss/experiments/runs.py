@@ -85,6 +85,10 @@ def run_key(config: RunConfig, table: pd.DataFrame) -> tuple[dict, str]:
     key = {"images": _images_fingerprint(table), "run": config.key(), "version": _RUNS_VERSION}
     if mc_samples(config):  # only the Bayesian runs' key: the others' caches stay valid
         key["mc_samples"] = mc_samples(config)
+    if config.n_crops > 1:  # their crops were once drawn per run seed (each run extracted its own)
+        from geoloss.regimes import CROP_SEED
+
+        key["crop_seed"] = CROP_SEED
     name = f"{Path(str(config.dataset)).name}-loss{config.loss_id.replace('*', 'star')}-seed{config.seed}"
     return key, name
 
@@ -154,7 +158,7 @@ def prepare_features(config: RunConfig, table: pd.DataFrame | None = None,
 
     model = regimes.build_model(config)
     features.extract_features(model, table, "train", config.short_side, config.crop,
-                              progress=progress, n_crops=config.n_crops, seed=config.seed)
+                              progress=progress, n_crops=config.n_crops, seed=regimes.CROP_SEED)
     for split in ("test", "novel"):
         if (table["split"] == split).any():
             features.extract_features(model, table, split, config.short_side, config.crop,
