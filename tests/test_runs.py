@@ -131,6 +131,13 @@ def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, mon
     assert list(cost.index) == ["posenet", "geometric"]
     assert (cost["inference ms/frame (batch 1)"] > 0).all() and (cost["model MB"] > 1).all()
     assert cost.loc["posenet", "training s (mean)"] == pytest.approx(runs_["train_seconds"][0])
+    # the cost of a chapter trained on several crops a frame (the book's 2.3): the full model it
+    # times is built for the finetune regime, which has no crops in a cache (it once raised)
+    from dataclasses import replace
+
+    crops = benchmark.cost_table(runs_.iloc[:1], replace(base, n_crops=3), methods=["posenet"],
+                                 batch_sizes=(1,), n_runs=1)
+    assert list(crops.index) == ["posenet"] and crops.loc["posenet", "model MB"] > 1
     # the CLI: the same grid (cached now), printed per scene and method; --csv keeps the runs
     # (the cpu preset, PoseNet's β, each of its other fields overridden by a flag)
     code = cli.main(["benchmark", base.dataset, "--methods", "posenet", "geometric", "--seeds", "0",

@@ -19,8 +19,12 @@ notebooks:
   0.3-room-photogrammetry-plain: {}
   1.1-room-photogrammetry-rich: {timing_frames: [20], timing_sequences: 2}  # exercises every matcher
   scenes: {sfm_frames: 60, sfm_size: 320}
-  2.3-benchmark: {}  # the notebook's defaults: 3 scenes, every method on one, 10 iterations
-  4.1-refinement: {}  # chapter 2.1's smoke networks (cached), 12 queries
+  # two crops a training frame, as the book's three: the code path of several crops runs in CI
+  # (2.3's cost table once raised on it at book only)
+  2.1-loss-formulations: {n_crops: 2}
+  2.2-hyperparameters: {n_crops: 2}
+  2.3-benchmark: {n_crops: 2}  # otherwise the notebook's defaults: 3 scenes, every method on one, 10 iterations
+  4.1-refinement: {n_crops: 2}  # chapter 2.1's smoke networks (cached), 12 queries
   0.4-amcl-baseline: {}   # the notebooks' defaults: 3 frames/s, 160×120, 10 iterations, one task
   3.1-simple-paths: {}
   3.2-compound-paths: {}

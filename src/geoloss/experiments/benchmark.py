@@ -119,7 +119,7 @@ def _memory_mib(config: dict[str, Any], shape: tuple[int, int], train_batch: int
     training at ``train_batch``, of a config's model (run in a fresh process)."""
     from geoloss import regimes
 
-    model = regimes.build_model(replace(RunConfig.from_dict(config), regime="finetune"))
+    model = regimes.build_model(replace(RunConfig.from_dict(config), regime="finetune", n_crops=1))
     inference = evaluate.peak_memory(model, (1, 3, *shape))
     # one step: the first is the peak (it also allocates Adam's moments)
     train = evaluate.peak_training_memory(model, (train_batch, 3, *shape), n_steps=1)
@@ -147,7 +147,7 @@ def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | Non
     shape = (base.crop, base.crop)
     rows = []
     for name in names:
-        model = regimes.build_model(replace(METHODS[name].make(base), regime="finetune"))
+        model = regimes.build_model(replace(METHODS[name].make(base), regime="finetune", n_crops=1))
         row: dict[str, Any] = {"method": name, "thesis name": METHODS[name].thesis_name}
         trained = runs.loc[runs["method"] == name, "train_seconds"] if len(runs) else []
         row["training s (mean)"] = float(pd.Series(trained).mean()) if len(trained) else None
