@@ -43,6 +43,7 @@ from geoloss.experiments.pathverdicts import (  # noqa: F401
 from geoloss.experiments.runs import read_table, run_key
 from geoloss.navigation import KOBUKI, FloorMap, pathstats, read_map_server
 from geoloss.navigation.localisers import relative_motion
+from geoloss.navigation.robot import wrap
 from geoloss.navigation.simulate import Drive, Kinect, drive_from_trajectory, floor_map_from_scene
 from geoloss.scenes import trajectories
 from geoloss.verdicts import Verdict
@@ -424,7 +425,7 @@ def amcl_trace(floor: FloorMap, recording, initial: str = "uniform", regressed: 
                "clusters": len(amcl.clusters(0.05))}
         if truth is not None:
             row["error_m"] = math.dist(est[:2], truth[i][:2])
-            row["yaw_error_deg"] = abs(math.degrees((est[2] - truth[i][2] + math.pi) % (2 * math.pi) - math.pi))
+            row["yaw_error_deg"] = abs(math.degrees(wrap(est[2] - truth[i][2])))
         if regressed is not None and "position_error_m" in regressed:
             row["network_error_m"] = float(regressed.position_error_m.iloc[
                 int(np.argmin(np.abs(regressed.t.to_numpy() - times[i])))])
@@ -456,7 +457,7 @@ def camera_trace(localiser: Any, recording) -> pd.DataFrame:
                "spread_m": float(spread()) if spread is not None and np.isfinite(est).all() else math.nan}
         if truth is not None:
             row["error_m"] = math.dist(est[:2], truth[i][:2]) if np.isfinite(est).all() else math.nan
-            row["yaw_error_deg"] = abs(math.degrees((est[2] - truth[i][2] + math.pi) % (2 * math.pi) - math.pi)) \
+            row["yaw_error_deg"] = abs(math.degrees(wrap(est[2] - truth[i][2]))) \
                 if np.isfinite(est).all() else math.nan
         rows.append(row)
     return pd.DataFrame(rows)
