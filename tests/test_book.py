@@ -1,6 +1,7 @@
 """The notebook → book pipeline: profiles, clean notebooks, papermill execution, the HTML build."""
 
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -60,14 +61,32 @@ def smoke_layout(tmp_path_factory):
     (root / "notebooks").symlink_to(ROOT / "notebooks")
     (root / "src").symlink_to(ROOT / "src")
     shutil.copytree(ROOT / "book", root / "book", ignore=shutil.ignore_patterns("_build", "chapters", "_vendor"))
-    return book.BookLayout(root)
+    # every cache lookup of the chapters, after the chapter (test_chapters_sharing_cached_steps_declare_it)
+    previous = os.environ.get("GEOLOSS_CACHE_TRACE")
+    os.environ["GEOLOSS_CACHE_TRACE"] = str(root / "cache-trace.txt")
+    yield book.BookLayout(root)
+    if previous is None:
+        os.environ.pop("GEOLOSS_CACHE_TRACE", None)
+    else:
+        os.environ["GEOLOSS_CACHE_TRACE"] = previous
+
+
+@pytest.fixture(scope="module")
+def smoke_chapters(smoke_layout, request) -> dict[str, dict]:
+    """The smoke chapters this session selected, executed once as ``make book`` does: two at a
+    time (the profile's ``jobs``), a failing one a row (``keep_going``). Rows by name."""
+    names = sorted({item.callspec.params["name"] for item in request.session.items
+                    if getattr(item, "originalname", None) == "test_notebook_runs_at_smoke_profile"})
+    ordered = [n for n in book.chapter_names(smoke_layout) if n in names]
+    rows = book.execute_notebooks("smoke", ordered, layout=smoke_layout, progress=False, keep_going=True)
+    return {r["notebook"]: r for r in rows}
 
 
 @pytest.mark.notebooks
 @pytest.mark.parametrize("name", [p.stem for p in NOTEBOOKS])
-def test_notebook_runs_at_smoke_profile(smoke_layout, name):
-    rows = book.execute_notebooks("smoke", [name], layout=smoke_layout, progress=False)
-    assert rows[0]["status"] in ("executed", "up to date")
+def test_notebook_runs_at_smoke_profile(smoke_layout, smoke_chapters, name):
+    row = smoke_chapters[name]
+    assert row["status"] in ("executed", "up to date"), row.get("error")
     executed = nbformat.read(smoke_layout.chapters / f"{name}.ipynb", as_version=4)
     errors = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
@@ -76,6 +95,40 @@ def test_notebook_runs_at_smoke_profile(smoke_layout, name):
     # unchanged notebook, parameters and library: not executed again
     again = book.execute_notebooks("smoke", [name], layout=smoke_layout, progress=False)
     assert again[0]["status"] == "up to date"
+
+
+@pytest.mark.notebooks
+def test_chapters_sharing_cached_steps_declare_it(smoke_layout):
+    """Two chapters executed at once (``geoloss book --jobs 2``) would both compute a step they
+    share; so of the chapters whose cache lookups (the trace of the smoke chapters executed
+    above, warm or cold: a hit counts as a build) met the same entry, every one must declare
+    the first in book order in its ``reuses``, directly or through a chapter it declares: that
+    one then always ends first and builds it, the others only read it."""
+    trace = smoke_layout.root / "cache-trace.txt"
+    if not trace.is_file():
+        pytest.skip("no smoke chapter executed in this session (-k)")
+    touched: dict[str, set[str]] = {}
+    for line in trace.read_text().splitlines():
+        chapter, _, entry = line.split(" ", 2)
+        touched.setdefault(entry, set()).add(chapter)
+    chapters = book.chapter_names(smoke_layout)
+    declared = {n: set(book._reuses(smoke_layout.notebooks / f"{n}.ipynb")) for n in chapters}
+
+    def closure(name: str) -> set[str]:
+        out: set[str] = set()
+        todo = list(declared[name])
+        while todo:
+            if (n := todo.pop()) not in out:
+                out.add(n)
+                todo.extend(declared[n])
+        return out
+
+    missing = set()
+    for entry, users in touched.items():
+        first, *others = sorted(users & set(chapters), key=chapters.index) or [None]
+        missing |= {(other, first, entry) for other in others if first not in closure(other)}
+    assert not missing, "\n".join(f"{a} shares {e} with {b}: add {b!r} to its reuses"
+                                   for a, b, e in sorted(missing))
 
 
 @pytest.mark.book

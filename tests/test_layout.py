@@ -33,7 +33,7 @@ STAGES: dict[str, int] = {
     "geoloss.navigation": 8,
     "geoloss.experiments": 9,
     "geoloss.viz": 10, "geoloss.tables": 10,
-    "geoloss.training_cli": 11, "geoloss.benchmark_cli": 11, "geoloss.book": 11, "geoloss.browser": 11,
+    "geoloss.training_cli": 11, "geoloss.benchmark_cli": 11, "geoloss.book": 11, "geoloss.book_jobs": 11, "geoloss.browser": 11,
     "geoloss.chapter_params": 11,
     "geoloss.cli": 11,
 }

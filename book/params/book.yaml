@@ -1,6 +1,7 @@
 # Profile "book": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: book`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
+jobs: 2   # two chapters at once on the 2-core machine: while one runs COLMAP on one thread or starts a kernel, the other trains (geoloss.book_jobs); the chapters' results do not depend on it
 render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
   purpose: "a 2-core CPU machine: scaled-down data, heads on frozen features"
   frame_scale: 0.05           # of the thesis' image counts
@@ -29,7 +30,7 @@ notebooks:
     frame_scale: 0.25
     seeds: [0, 1, 2]
     scales: []           # the book's hour: the thesis' rotation-factor axis alone (2.1's runs); paper: [0.5, 2.0]
-    beta_scales: [1.0, 0.1, 0.01, 0.003, 0.001, 0.0003]   # 3.5 decades; 1 and 0.003 are 2.1's runs
+    beta_scales: [1.0, 0.1, 0.01, 0.003, 0.001]   # 3 decades; 1 and 0.003 are 2.1's runs (the book's hour: 0.0003 dropped)
     curve_budgets: [150, 300, 1200]
     iterations: 600
     n_crops: 3           # chapter 2.1's runs (the same Chess features)
@@ -81,7 +82,7 @@ notebooks:
     max_queries: 50
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50, 100], timing_scale: 0.25, timing_exhaustive_max: 100, building_frames: 40, building_stride: 10, photo_frames: 120}
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50, 100], timing_scale: 0.25, timing_exhaustive_max: 50, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
   0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600}

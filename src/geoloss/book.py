@@ -197,12 +197,22 @@ def typed_results(notebook: str | Path) -> list[str]:
 
 
 def _reads_chapters(notebook: Path) -> bool:
-    """Whether a notebook's metadata says it reads the other executed chapters
-    (``"geoloss": {"reads_chapters": true}``: the results chapter)."""
+    """Whether a notebook reads the other executed chapters (the results chapter)."""
+    return bool(_chapter_meta(notebook).get("reads_chapters"))
+
+
+def _chapter_meta(notebook: Path) -> dict[str, Any]:
+    """A notebook's ``"geoloss"`` metadata: ``reads_chapters`` (the results chapter), ``reuses``
+    and ``alone`` (:mod:`geoloss.book_jobs`)."""
     try:
-        return bool(json.loads(notebook.read_text())["metadata"].get(_META_KEY, {}).get("reads_chapters"))
-    except (OSError, ValueError, KeyError):
-        return False
+        return dict(json.loads(notebook.read_text())["metadata"].get(_META_KEY, {}))
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _reuses(notebook: Path) -> list[str]:
+    """The chapters whose cached steps a notebook reuses (:func:`_chapter_meta`)."""
+    return list(_chapter_meta(notebook).get("reuses", []))
 
 
 def chapter_names(layout: BookLayout | None = None, check: bool = True) -> list[str]:
@@ -407,9 +417,13 @@ def _shut_down(kernels: list[Any]) -> None:
 def execute_notebooks(
     profile: str = "book", names: list[str] | None = None, force: bool = False,
     layout: BookLayout | None = None, progress: bool = True,
-    overrides: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None, jobs: int | None = None, keep_going: bool = False,
 ) -> list[dict[str, Any]]:
     """Execute the chapters at ``profile``; returns one row per notebook (name, seconds, status).
+
+    ``jobs``: chapters executed at once (:mod:`geoloss.book_jobs`; default: the profile's
+    ``jobs:``, else 1); a chapter that reads the others (the results chapter) runs after them.
+    ``keep_going``: a failing chapter is a row (status "failed", its ``error``), not an error.
 
     A chapter whose :func:`execution_key` is unchanged is skipped unless ``force``. A profile's
     ``scheduler:`` (:func:`profile_environment`) holds while they run. ``overrides``: parameter
@@ -434,7 +448,8 @@ def execute_notebooks(
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernels papermill starts inherit it
     try:
-        _execute_each(profile, names, force, layout, progress, rows, overrides or {})
+        _execute_each(profile, names, force, layout, progress, rows, overrides or {},
+                      profile_jobs(profile, layout) if jobs is None else jobs, keep_going)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -445,12 +460,20 @@ def execute_notebooks(
 
 
 def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayout,
-                  progress: bool, rows: list[dict[str, Any]], overrides: dict[str, Any]) -> None:
+                  progress: bool, rows: list[dict[str, Any]], overrides: dict[str, Any],
+                  jobs: int = 1, keep_going: bool = False) -> None:
     from tqdm.auto import tqdm
 
-    bar = tqdm(names, desc=f"notebooks ({profile})", unit="nb", disable=not progress)
-    for name in bar:
-        bar.set_postfix_str(name)
+    from geoloss.book_jobs import ChapterTask, run_chapters
+
+    bar = tqdm(total=len(names), desc=f"notebooks ({profile})", unit="nb", disable=not progress)
+
+    def done(task: ChapterTask, seconds: float) -> None:
+        bar.update()
+        bar.write(f"  {task.name}: {seconds:.1f} s")
+
+    def task_of(name: str) -> ChapterTask | None:
+        """The chapter to execute, or None (its row added) when its copy is up to date."""
         params = {**notebook_parameters(profile, name, layout), **overrides}
         out = layout.chapters / f"{name}.ipynb"
         key = execution_key(name, params, layout)
@@ -460,10 +483,32 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
             key = hashlib.sha256("".join([key, *others]).encode()).hexdigest()[:16]
         if not force and out.is_file() and _stored_key(out) == key:
             rows.append({"notebook": name, "seconds": 0.0, "status": "up to date"})
-            continue
-        seconds = execute_notebook(layout.notebooks / f"{name}.ipynb", out, params, key, progress=progress)
-        rows.append({"notebook": name, "seconds": round(seconds, 1), "status": "executed"})
-        bar.write(f"  {name}: {seconds:.1f} s")
+            bar.update()
+            return None
+        meta = _chapter_meta(layout.notebooks / f"{name}.ipynb")
+        return ChapterTask(name, layout.notebooks / f"{name}.ipynb", out, params, key,
+                           tuple(meta.get("reuses", [])), bool(meta.get("alone", False)))
+
+    try:
+        readers = [n for n in names if _reads_chapters(layout.notebooks / f"{n}.ipynb")]
+        # the others first, `jobs` at a time; a reader's key depends on their executed copies
+        for group in ([n for n in names if n not in readers], readers):
+            tasks = [t for t in map(task_of, group) if t is not None]
+            rows.extend(run_chapters(tasks, jobs if group is not readers else 1, execute_notebook, done, keep_going))
+    finally:
+        bar.close()
+    order = {n: i for i, n in enumerate(names)}
+    rows.sort(key=lambda r: order[r["notebook"]])
+
+
+def profile_jobs(profile: str, layout: BookLayout | None = None) -> int:
+    """The chapters a profile executes at once (``jobs:`` in its YAML; default 1)."""
+    jobs = load_profile(profile, layout).get("jobs", 1)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        path = (layout or BookLayout.default()).params / f"{profile}.yaml"
+        raise GeolossError(f"{path}: 'jobs' must be a whole number ≥ 1 (chapters executed at once), "
+                           f"got {jobs!r}")
+    return jobs
 
 
 #: where :func:`install_mathjax` puts MathJax: ``book/_vendor`` is a Sphinx static path (copied
@@ -521,10 +566,12 @@ def build_html(layout: BookLayout | None = None, strict: bool = True) -> Path:
 
 
 def build(profile: str = "book", names: list[str] | None = None, force: bool = False,
-          html: bool = True, overrides: dict[str, Any] | None = None) -> Path | None:
+          html: bool = True, overrides: dict[str, Any] | None = None,
+          jobs: int | None = None) -> Path | None:
     """Execute every chapter at ``profile`` and build the HTML book; returns ``index.html``."""
     # progress bars on a terminal only: redrawn in a log (or a pipe), they are lines of noise
-    rows = execute_notebooks(profile, names, force, progress=sys.stderr.isatty(), overrides=overrides)
+    rows = execute_notebooks(profile, names, force, progress=sys.stderr.isatty(), overrides=overrides,
+                             jobs=jobs)
     total = sum(r["seconds"] for r in rows)
     print(f"executed {sum(r['status'] == 'executed' for r in rows)} of {len(rows)} notebooks "
           f"in {total:.0f} s")
@@ -547,5 +594,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-p", "--parameter", action="append", default=[], metavar="NAME=VALUE",
                    type=parse_override, help="override one parameter of the --only chapters (VALUE is "
                                         "YAML: 600, [0, 1], cpu); checked against their declared types")
+    p.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                   help="chapters executed at once (default: the profile's jobs:, else 1)")
     p.set_defaults(func=lambda a: build(a.profile, a.only, a.force, not a.no_html,
-                                        overrides_of(a.parameter, a.only)) and 0)
+                                        overrides_of(a.parameter, a.only), a.jobs) and 0)

@@ -165,7 +165,9 @@ def cached_dir(
     key = step_key(step, config, inputs)
     final = base / step / f"{name or step}-{key}"
     if (final / _DONE).is_file() and not overwrite:
+        _trace("hit", final)
         return final
+    _trace("build", final)
     make_cache_dir(final.parent)
     remove_stale_temporaries(final.parent)
     what = f"the {step!r} step's output"
@@ -190,6 +192,18 @@ def cached_dir(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def _trace(what: str, entry: Path) -> None:
+    """One line per cache lookup (``hit`` / ``build`` and the entry) appended to the file
+    ``$GEOLOSS_CACHE_TRACE`` when it is set, after the chapter executing (``$GEOLOSS_CHAPTER``):
+    which chapter reuses which chapter's steps
+    (the ``reuses`` of :mod:`geoloss.book_jobs`, checked by a test from a traced smoke book)."""
+    trace = os.environ.get("GEOLOSS_CACHE_TRACE")
+    if trace:
+        with open(trace, "a", encoding="utf-8") as f:  # one short write: lines do not interleave
+            chapter = os.environ.get("GEOLOSS_CHAPTER", "-")
+            f.write(f"{chapter} {what} {entry.parent.name}/{entry.name}\n")
 
 
 def _in_final(path: Path, tmp: Path, final: Path) -> Path:
