@@ -3,7 +3,10 @@
 Reads the executed chapters that ``geoloss book`` wrote (``book/chapters/*.ipynb`` by default):
 papermill records every chapter's and every cell's wall time in the notebook's metadata, so the
 table is the build's own measurement, not a re-run. Prints a Markdown table (chapter, profile,
-seconds, the ``--top`` slowest cells with their first source line) and the total.
+seconds, when it ran in minutes from the first chapter's start — with ``geoloss book --jobs 2``
+two chapters overlap —, the ``--top`` slowest cells with their first source line), the sum of
+the chapters' seconds and the span from the first start to the last end (the build's wall
+time without the install and the HTML).
 
     .venv/bin/python benchmarks/book_time.py                 # the checkout's last build
     .venv/bin/python benchmarks/book_time.py /tmp/clone/book/chapters --top 3
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from datetime import datetime
 from pathlib import Path
 
 
@@ -39,7 +43,8 @@ def chapter_times(folder: Path, top: int = 2) -> list[dict]:
                 cells.append((float(seconds), first[:70]))
         cells.sort(reverse=True)
         rows.append({"chapter": path.stem, "profile": papermill.get("parameters", {}).get("profile"),
-                     "seconds": float(papermill["duration"]), "end": papermill.get("end_time"),
+                     "seconds": float(papermill["duration"]), "start": papermill.get("start_time"),
+                     "end": papermill.get("end_time"),
                      "slowest": cells[:top]})
     return rows
 
@@ -55,14 +60,24 @@ def main(argv: list[str] | None = None) -> int:
     rows = sorted(chapter_times(args.folder, args.top), key=lambda r: r["end"] or "")
     if not rows:
         sys.exit(f"{args.folder}: no chapter executed by papermill")
-    print("| chapter | profile | seconds | slowest cells |")
-    print("| --- | --- | ---: | --- |")
-    for r in rows:
+    stamps = [(_time(r["start"]), _time(r["end"])) for r in rows]
+    first = min((a for a, _ in stamps if a), default=None)
+    print("| chapter | profile | seconds | ran (min) | slowest cells |")
+    print("| --- | --- | ---: | --- | --- |")
+    for r, (a, b) in zip(rows, stamps, strict=True):
         cells = "; ".join(f"{s:.0f} s `{src}`" for s, src in r["slowest"])
-        print(f"| {r['chapter']} | {r['profile']} | {r['seconds']:.1f} | {cells} |")
+        ran = f"{(a - first) / 60:.1f}–{(b - first) / 60:.1f}" if first and a and b else ""
+        print(f"| {r['chapter']} | {r['profile']} | {r['seconds']:.1f} | {ran} | {cells} |")
     total = sum(r["seconds"] for r in rows)
-    print(f"| **all {len(rows)}** | | **{total:.0f} s = {total / 60:.1f} min** | |")
+    ends = [b for _, b in stamps if b]
+    span = f"{(max(ends) - first) / 60:.1f} min from the first start to the last end" if first and ends else ""
+    print(f"| **all {len(rows)}** | | **{total:.0f} s = {total / 60:.1f} min** | {span} | |")
     return 0
+
+
+def _time(stamp: str | None) -> float | None:
+    """Seconds since the epoch of papermill's ISO time stamp (None when absent)."""
+    return datetime.fromisoformat(stamp).timestamp() if stamp else None
 
 
 if __name__ == "__main__":

@@ -73,8 +73,8 @@ def smoke_layout(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def smoke_chapters(smoke_layout, request) -> dict[str, dict]:
-    """The smoke chapters this session selected, executed once as ``make book`` does: two at a
-    time (the profile's ``jobs``), a failing one a row (``keep_going``). Rows by name."""
+    """The smoke chapters this session selected, executed once as ``make book`` does (the
+    profile's ``jobs`` at a time), a failing one a row (``keep_going``). Rows by name."""
     names = sorted({item.callspec.params["name"] for item in request.session.items
                     if getattr(item, "originalname", None) == "test_notebook_runs_at_smoke_profile"})
     ordered = [n for n in book.chapter_names(smoke_layout) if n in names]

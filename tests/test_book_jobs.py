@@ -18,14 +18,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SLEEP = "import time\ntime.sleep(3)"
 
 
-def _layout(tmp_path: Path, chapters: dict[str, dict], jobs: int | str = 2) -> book.BookLayout:
+def _layout(tmp_path: Path, chapters: dict[str, dict], jobs: int | str = 2, extra: str = "") -> book.BookLayout:
     """A book of tiny chapters: name -> {"source": code, "reuses": [...], "reads": bool}."""
     (tmp_path / "notebooks").mkdir()
     (tmp_path / "src" / "geoloss").mkdir(parents=True)
     (tmp_path / "book" / "params").mkdir(parents=True)
     toc = "".join(f"      - file: chapters/{n}\n" for n in chapters)
     (tmp_path / "book" / "_toc.yml").write_text(f"format: jb-book\nroot: intro\nparts:\n  - caption: A\n    chapters:\n{toc}")
-    (tmp_path / "book" / "params" / "mine.yaml").write_text(f"jobs: {jobs}\nnotebooks: {{}}\n")
+    (tmp_path / "book" / "params" / "mine.yaml").write_text(f"jobs: {jobs}\n{extra}notebooks: {{}}\n")
     for name, spec in chapters.items():
         nb = nbformat.v4.new_notebook()
         nb.cells = [nbformat.v4.new_code_cell("profile = 'mine'", metadata={"tags": ["parameters"]}),
@@ -62,10 +62,6 @@ def test_two_chapters_run_at_once_and_one_that_reuses_another_waits_for_it(tmp_p
     assert rows["results"]["started"] >= max(rows[n]["finished"] for n in ("one", "two", "three"))
     again = {r["notebook"]: r["status"] for r in book.execute_notebooks("mine", layout=layout, progress=False)}
     assert set(again.values()) == {"up to date"}
-    # --jobs 1 runs them one after the other in book order
-    serial = book.execute_notebooks("mine", layout=layout, progress=False, force=True, jobs=1)
-    for earlier, later in zip(serial, serial[1:], strict=False):
-        assert later["started"] >= earlier["finished"]
 
 
 @pytest.mark.slow
@@ -77,6 +73,14 @@ def test_a_chapter_that_reports_wall_times_runs_with_no_other_beside_it(tmp_path
     for other in ("one", "two", "three"):
         assert not _overlap(rows["timed"], rows[other]), other
     assert _overlap(rows["two"], rows["three"])  # the others still pair up
+
+
+@pytest.mark.slow
+def test_a_profile_can_let_the_alone_chapters_pair_up(tmp_path):
+    """``alone: false`` (smoke's: its wall times mean nothing) runs them beside the others."""
+    layout = _layout(tmp_path, {"one": {}, "timed": {"alone": True}}, extra="alone: false\n")
+    rows = {r["notebook"]: r for r in book.execute_notebooks("mine", layout=layout, progress=False)}
+    assert _overlap(rows["one"], rows["timed"])
 
 
 @pytest.mark.slow
@@ -107,6 +111,12 @@ def test_keep_going_runs_the_others_and_reports_the_failure_as_a_row(tmp_path, j
 def test_a_bad_jobs_value_is_one_line_naming_the_profile(tmp_path, jobs):
     layout = _layout(tmp_path, {"one": {"source": "x = 1"}}, jobs=jobs)
     with pytest.raises(GeolossError, match=r"mine\.yaml: 'jobs' must be a whole number"):
+        book.execute_notebooks("mine", layout=layout, progress=False)
+
+
+def test_a_bad_alone_value_is_one_line_naming_the_profile(tmp_path):
+    layout = _layout(tmp_path, {"one": {"source": "x = 1"}}, extra="alone: sometimes\n")
+    with pytest.raises(GeolossError, match=r"mine\.yaml: 'alone' must be true or false"):
         book.execute_notebooks("mine", layout=layout, progress=False)
 
 

@@ -1,7 +1,8 @@
 # Profile "book": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: book`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
-jobs: 2   # two chapters at once on the 2-core machine: while one runs COLMAP on one thread or starts a kernel, the other trains (geoloss.book_jobs); the chapters' results do not depend on it
+jobs: 1   # one chapter at a time: measured on this 2-core machine, two at once are slower (each chapter
+          # already keeps both cores busy; README, 'How long the book takes'); --jobs N on more cores
 render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
   purpose: "a 2-core CPU machine: scaled-down data, heads on frozen features"
   frame_scale: 0.05           # of the thesis' image counts

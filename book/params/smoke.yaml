@@ -1,7 +1,8 @@
 # Profile "smoke": papermill parameters per notebook (file stem -> {name: value}).
 # Every notebook also receives `profile: smoke`. Values here override the notebook's
 # parameters cell; anything not listed keeps the notebook's default.
-jobs: 2   # as book: two chapters at once (geoloss.book_jobs)
+jobs: 1   # one chapter at a time: measured on this 2-core machine, two at once are slower (each chapter
+          # already keeps both cores busy; README, 'How long the book takes'); --jobs N on more cores
 render:   # what the synthetic suite renders at this profile (geoloss.profiles.Profile)
   purpose: "CI: tiny data, seconds to minutes per chapter"
   frame_scale: 0.005          # of the thesis' image counts

@@ -35,6 +35,8 @@ from typing import Any
 
 import yaml
 
+from geoloss.book_jobs import ChapterTask, profile_schedule, run_chapters
+
 # the book as a reader's browser sees it lives in geoloss.browser; re-exported here, where the
 # README and the tests have always called it (geoloss.book.screenshot)
 from geoloss.browser import (  # noqa: F401
@@ -448,8 +450,9 @@ def execute_notebooks(
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernels papermill starts inherit it
     try:
+        schedule = profile_schedule(layout.params / f"{profile}.yaml")
         _execute_each(profile, names, force, layout, progress, rows, overrides or {},
-                      profile_jobs(profile, layout) if jobs is None else jobs, keep_going)
+                      schedule.jobs if jobs is None else jobs, keep_going, schedule.alone)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -461,10 +464,9 @@ def execute_notebooks(
 
 def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayout,
                   progress: bool, rows: list[dict[str, Any]], overrides: dict[str, Any],
-                  jobs: int = 1, keep_going: bool = False) -> None:
+                  jobs: int = 1, keep_going: bool = False, alone: bool = True) -> None:
     from tqdm.auto import tqdm
 
-    from geoloss.book_jobs import ChapterTask, run_chapters
 
     bar = tqdm(total=len(names), desc=f"notebooks ({profile})", unit="nb", disable=not progress)
 
@@ -487,7 +489,7 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
             return None
         meta = _chapter_meta(layout.notebooks / f"{name}.ipynb")
         return ChapterTask(name, layout.notebooks / f"{name}.ipynb", out, params, key,
-                           tuple(meta.get("reuses", [])), bool(meta.get("alone", False)))
+                           tuple(meta.get("reuses", [])), alone and bool(meta.get("alone", False)))
 
     try:
         readers = [n for n in names if _reads_chapters(layout.notebooks / f"{n}.ipynb")]
@@ -499,16 +501,6 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
         bar.close()
     order = {n: i for i, n in enumerate(names)}
     rows.sort(key=lambda r: order[r["notebook"]])
-
-
-def profile_jobs(profile: str, layout: BookLayout | None = None) -> int:
-    """The chapters a profile executes at once (``jobs:`` in its YAML; default 1)."""
-    jobs = load_profile(profile, layout).get("jobs", 1)
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        path = (layout or BookLayout.default()).params / f"{profile}.yaml"
-        raise GeolossError(f"{path}: 'jobs' must be a whole number ≥ 1 (chapters executed at once), "
-                           f"got {jobs!r}")
-    return jobs
 
 
 #: where :func:`install_mathjax` puts MathJax: ``book/_vendor`` is a Sphinx static path (copied

@@ -1,9 +1,11 @@
 """Several chapters executed at once (``geoloss book --jobs N``, a profile's ``jobs:``).
 
-Why: on a 2-core machine a chapter leaves a core idle for much of its time — COLMAP runs
-one-threaded (so that its result is deterministic), a kernel starts, a figure is drawn — while
-a training chapter's two workers use both. Executing two chapters side by side fills those gaps;
-what each computes does not change (every step is seeded and its thread count fixed).
+Why: a chapter uses two or three cores (the renderer's and the trainer's two worker processes,
+COLMAP's threaded matching), so on a machine with more, several chapters at once finish the book
+sooner. On the 2-core development machine they do not: a cold ``make book`` with ``jobs: 2``
+was slower than one chapter at a time (each pair only contends; README), so ``book`` and
+``smoke`` say ``jobs: 1``. What each chapter computes does not change with ``jobs`` (every step
+is seeded and its thread count fixed).
 
 A chapter that reuses another's cached steps (2.2 reads 2.1's runs, 3.3 1.1's SfM) would
 compute them a second time if both ran at once (:mod:`geoloss.cache` lets two processes fill one
@@ -30,8 +32,32 @@ from pathlib import Path
 from typing import Any
 
 from geoloss.errors import GeolossError
+from geoloss.profiles import read_profile
 
-__all__ = ["ChapterTask", "run_chapters"]
+__all__ = ["ChapterTask", "Schedule", "profile_schedule", "run_chapters"]
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How a profile executes its chapters: ``jobs`` at once; ``alone``: whether a chapter
+    marked ``alone`` runs with none beside it (off where wall times mean nothing: smoke)."""
+
+    jobs: int = 1
+    alone: bool = True
+
+
+def profile_schedule(path: Path) -> Schedule:
+    """The ``jobs:`` (default 1) and ``alone:`` (default true) of the profile file ``path``; a
+    bad value is one line naming the file."""
+    data = read_profile(path)
+    jobs, alone = data.get("jobs", 1), data.get("alone", True)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise GeolossError(f"{path}: 'jobs' must be a whole number ≥ 1 (chapters executed at once), "
+                           f"got {jobs!r}")
+    if not isinstance(alone, bool):
+        raise GeolossError(f"{path}: 'alone' must be true or false (whether a chapter that reports "
+                           f"wall times runs with none beside it), got {alone!r}")
+    return Schedule(jobs, alone)
 
 
 @dataclass(frozen=True)
