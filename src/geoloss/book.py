@@ -496,7 +496,8 @@ def _execute_each(profile: str, names: list[str], force: bool, layout: BookLayou
         # the others first, `jobs` at a time; a reader's key depends on their executed copies
         for group in ([n for n in names if n not in readers], readers):
             tasks = [t for t in map(task_of, group) if t is not None]
-            rows.extend(run_chapters(tasks, jobs if group is not readers else 1, execute_notebook, done, keep_going))
+            rows.extend(run_chapters(tasks, jobs if group is not readers else 1, execute_notebook, done,
+                                     keep_going, progress))
     finally:
         bar.close()
     order = {n: i for i, n in enumerate(names)}

@@ -75,14 +75,15 @@ class ChapterTask:
     alone: bool = False
 
 
-def _execute(task: ChapterTask, execute: Callable[..., float]) -> tuple[float, float, float]:
-    """In a worker: ``execute(notebook, output, parameters, key, progress=False)`` for one
-    chapter (:func:`geoloss.book.execute_notebook`); returns (seconds, start, end) (Unix time)."""
+def _execute(task: ChapterTask, execute: Callable[..., float],
+             progress: bool = False) -> tuple[float, float, float]:
+    """``execute(notebook, output, parameters, key, progress=progress)`` for one chapter
+    (:func:`geoloss.book.execute_notebook`); returns (seconds, start, end) (Unix time)."""
     start = time.time()
     previous = os.environ.get("GEOLOSS_CHAPTER")
     os.environ["GEOLOSS_CHAPTER"] = task.name  # the kernel's: names the chapter in a cache trace
     try:
-        seconds = execute(task.notebook, task.output, task.parameters, task.key, progress=False)
+        seconds = execute(task.notebook, task.output, task.parameters, task.key, progress=progress)
     finally:
         if previous is None:
             os.environ.pop("GEOLOSS_CHAPTER", None)
@@ -93,11 +94,13 @@ def _execute(task: ChapterTask, execute: Callable[..., float]) -> tuple[float, f
 
 def run_chapters(tasks: Sequence[ChapterTask], jobs: int, execute: Callable[..., float],
                  done: Callable[[ChapterTask, float], None] | None = None,
-                 keep_going: bool = False) -> list[dict[str, Any]]:
+                 keep_going: bool = False, progress: bool = False) -> list[dict[str, Any]]:
     """Execute ``tasks`` ``jobs`` at a time with ``execute`` (a module-level function: it is sent
     to the workers; :func:`geoloss.book.execute_notebook`); returns one row per task in ``tasks``' order
     (``notebook``, ``seconds``, ``status`` "executed", ``started`` / ``finished`` as Unix time).
-    ``done(task, seconds)`` is called as each one finishes. ``jobs`` 1 runs them here, in order.
+    ``done(task, seconds)`` is called as each one finishes. ``jobs`` 1 runs them here, in order,
+    with papermill's bar over each chapter's cells when ``progress`` (several at once: no bars,
+    they would interleave).
 
     A failure is raised once the running chapters have finished; with ``keep_going`` the others
     run on and it is a row instead (``status`` "failed" and its ``error``; "skipped" for the
@@ -137,7 +140,7 @@ def run_chapters(tasks: Sequence[ChapterTask], jobs: int, execute: Callable[...,
                 skip(task, reason)
                 continue
             try:
-                record(task, _execute(task, execute))
+                record(task, _execute(task, execute, progress))
             except Exception as err:  # noqa: BLE001 - a row, or raised below
                 record(task, err)
     else:
