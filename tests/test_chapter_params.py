@@ -108,7 +108,7 @@ def test_values_are_coerced_as_yaml_and_papermill_write_them(monkeypatch):
 def test_an_interactive_run_takes_its_profile_from_the_environment(monkeypatch):
     monkeypatch.setenv("GEOLOSS_PROFILE", "book")
     out = resolved_parameters("2.1-loss-formulations", _defaults("2.1-loss-formulations"), LAYOUT)
-    assert out["profile"] == "book" and out["iterations"] == 600
+    assert out["profile"] == "book" and out["iterations"] == 400
 
 
 def test_a_copied_and_edited_profile_is_a_profile(tmp_path, monkeypatch):

@@ -276,3 +276,42 @@ def test_paper_profile_uses_the_thesis_iterations():
 
     assert book.notebook_parameters("paper", "2.1-loss-formulations")["iterations"] == 30_000
     assert book.notebook_parameters("paper", "2.3-benchmark")["iterations"] == 300_000
+
+
+def test_a_planned_scene_has_the_poses_and_splits_its_render_would_have(tmp_path, monkeypatch):
+    """The book renders only the scenes later chapters train on; the others enter the datasets
+    chapter's tables by ``suite.planned_poses``. Those must be the render's poses exactly (the
+    pose files hold 4×4 matrices printed to 1e-8 or so: 1e-6 is float printing, not another path),
+    so the sizes, extents and oracle rows are the ones the render gives."""
+    import numpy as np
+    import pandas as pd
+
+    from geoloss import datasets, tables
+    from geoloss.errors import DataError
+    from geoloss.experiments import data
+    from geoloss.scenes import suite
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "cache"))
+    folder = suite.render_scene("uni_office", "smoke")  # a 7Scenes-like scene: train, test and novel
+    rendered = datasets.read_dataset(folder).reset_index(drop=True)
+    planned = suite.planned_poses("uni_office", "smoke")
+    assert list(planned["sequence"]) == list(rendered["sequence"])
+    assert list(planned["split"]) == list(rendered["split"]) and set(planned["split"]) == {"train", "test", "novel"}
+    assert [p.split("uni_office/", 1)[1] for p in planned["image"]] == \
+        [str(Path(p).relative_to(folder)) for p in rendered["image"]]
+    cols = list(datasets.POSE_COLUMNS)
+    assert np.abs(planned[cols].to_numpy(float) - rendered[cols].to_numpy(float)).max() < 1e-6
+
+    suite_map = data.render_suite("smoke", ["uni_office", "chess"], render=["chess"], progress=False)
+    assert isinstance(suite_map["synthetic/uni_office"], pd.DataFrame)
+    assert Path(suite_map["synthetic/chess"]).is_dir()
+    sizes = tables.dataset_sizes(tmp_path / "no-data", extra=suite_map).set_index("source")
+    alone = tables.dataset_sizes(tmp_path / "no-data", extra={"synthetic/uni_office": folder}).set_index("source")
+    assert sizes.loc["synthetic/uni_office"].equals(alone.loc["synthetic/uni_office"])
+    planned_rows = data.split_difficulty({"x/uni_office": planned}, retrieval=False, progress=False)
+    rendered_rows = data.split_difficulty({"x/uni_office": folder}, retrieval=False, progress=False)
+    pd.testing.assert_frame_equal(planned_rows, rendered_rows)
+    with pytest.raises(DataError, match="uni_office.*not rendered"):
+        data.split_difficulty({"x/uni_office": planned}, retrieval=["uni_office"], progress=False)
+    with pytest.raises(DataError, match="unknown suite scene"):
+        data.render_suite("smoke", ["chess"], render=["no_such_scene"], progress=False)

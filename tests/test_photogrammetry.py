@@ -59,7 +59,7 @@ def _noise_images(folder, n, size=(96, 64), seed=0, blank=False):
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     """An orbit of 40 frames round the rich lab's middle at 480×270, two sequences of 20, with
-    ground truth (and the same frames as one MP4, ``video``)."""
+    ground truth (and each sequence's frames as an MP4, ``walks``)."""
     from geoloss.scenes.writers import write_video
 
     tmp = tmp_path_factory.mktemp("pg")
@@ -69,8 +69,10 @@ def rendered(tmp_path_factory):
                               camera_scale=1 / 4, workers=1)
     camera = capture_camera(root)
     frames = sorted(root.glob("seq-*/*.png"))
-    video = write_video(tmp / "video.mp4", (np.asarray(Image.open(f)) for f in frames), fps=10.0)
-    return {"root": root, "camera": camera, "gt": read_ground_truth(root), "video": video,
+    walks = [write_video(tmp / f"walk{k}.mp4", (np.asarray(Image.open(f)) for f in frames
+                                                 if f.parent.name == f"seq-{k:02d}"), fps=10.0)
+             for k in (1, 2)]
+    return {"root": root, "camera": camera, "gt": read_ground_truth(root), "walks": walks,
             "tmp": tmp}
 
 
@@ -469,62 +471,50 @@ def test_cli_parser():
 
 @pytest.mark.colmap
 @pytest.mark.slow
-def test_cli_sfm_on_a_rendered_video(rendered, tmp_path, capsys):
-    """``geoloss sfm VIDEO --out DIR`` end to end: frames from the MP4, SIFT, matching, mapping,
-    statistics and the point cloud; the model's images are the video's frames by name."""
-
-    from geoloss import cli
-
-    model, params = rendered["camera"].colmap_params()
-    out = tmp_path / "out"
-    rc = cli.main(["sfm", str(rendered["video"]), "--out", str(out), "--every", "1", "--threads", "1",
-                   "--camera", f"{model}:{','.join(f'{v:.6f}' for v in params)}",
-                   "--max-features", "2048", "--ply"])
-    assert rc == 0
-    printed = capsys.readouterr().out
-    stats = pg.SfmStats.read(out)
-    # through H.264 the capture still registers 40/40, its weakest frame with 915 points
-    # (benchmarks/sfm_margin.py --runs mp4): a full registration is a precondition here too
-    assert stats.n_images == N_FRAMES and stats.n_registered == N_FRAMES, \
-        f"precondition: every frame registers ({stats.n_registered}/{stats.n_images})"
-    assert f'"n_registered": {stats.n_registered}' in printed and (out / "sparse.ply").is_file()
-    gt = rendered["gt"].reset_index()
-    gt["image"] = [f"video/frame-{i:06d}.png" for i in range(len(gt))]  # the video's frame order
-    errors = pg.label_accuracy(pg.load_model(out), gt.set_index("image"))
-    assert errors["registered"].sum() == stats.n_registered  # frames are named as their source
-    assert pg.accuracy_summary(errors)["median_position_cm_registered"] < 3.0  # the margin run: 0.18 cm
-    assert (out / "images" / "video" / "frames.csv").is_file()
-
-
-@pytest.mark.colmap
-@pytest.mark.slow
-def test_cli_export_writes_a_metric_gravity_aligned_training_set(rendered, tmp_path, capsys):
-    """``geoloss sfm FOLDER --export DATASET --camera-height M``: the exported labels are in
-    metres with the floor at y = 0 (the rendered room's own frame up to a turn about y)."""
+def test_cli_sfm_on_rendered_videos_exports_a_metric_gravity_aligned_training_set(rendered, tmp_path, capsys):
+    """``geoloss sfm WALK1.mp4 WALK2.mp4 --out DIR --export DATASET --camera-height M`` end to
+    end, the README's recipe: frames from each MP4 (one sequence each), SIFT, matching, mapping,
+    statistics, the point cloud, then the export — labels in metres with the floor at y = 0 (the
+    rendered room's own frame up to a turn about y). One SfM run serves both halves (each is
+    40 s of this file's time)."""
     from geoloss import cli
 
     model, params = rendered["camera"].colmap_params()
     out, dataset = tmp_path / "out", tmp_path / "dataset"
     gt = rendered["gt"]
     height = float(np.median(gt["py"]))
-    argv = ["sfm", str(rendered["root"]), "--out", str(out), "--threads", "1", "--max-features", "2048",
-            "--camera", f"{model}:{','.join(f'{v:.6f}' for v in params)}", "--export", str(dataset),
-            "--camera-height", f"{height:.4f}"]
-    assert cli.main(argv) == 0
+    rc = cli.main(["sfm", *map(str, rendered["walks"]), "--out", str(out), "--every", "1", "--threads", "1",
+                   "--camera", f"{model}:{','.join(f'{v:.6f}' for v in params)}",
+                   "--max-features", "2048", "--ply", "--export", str(dataset), "--camera-height", f"{height:.4f}"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    stats = pg.SfmStats.read(out)
+    # through H.264 the capture still registers 40/40, its weakest frame with 915 points
+    # (benchmarks/sfm_margin.py --runs mp4, the 40 frames as one MP4; here two of 20): a full
+    # registration is a precondition here too
+    assert stats.n_images == N_FRAMES and stats.n_registered == N_FRAMES, \
+        f"precondition: every frame registers ({stats.n_registered}/{stats.n_images})"
+    assert f'"n_registered": {stats.n_registered}' in printed and (out / "sparse.ply").is_file()
+    truth = gt.reset_index()
+    # seq-01/frame-000007.png came from walk1.mp4 as its 8th frame: walk1/frame-000007.png
+    truth["image"] = [f"walk{int(n.split('/')[0][4:])}/{n.split('/')[1]}" for n in gt.index]
+    errors = pg.label_accuracy(pg.load_model(out), truth.set_index("image"))
+    assert errors["registered"].sum() == stats.n_registered  # frames are named as their source
+    assert pg.accuracy_summary(errors)["median_position_cm_registered"] < 3.0  # the margin run: 0.18 cm
+    assert (out / "images" / "walk1" / "frames.csv").is_file()
+
+    # the export: the last walk is the test split, the labels metric and gravity-aligned
     table = datasets.read_dataset(dataset)
-    assert set(table["split"]) == {"train", "test"} and len(table) == pg.SfmStats.read(out).n_registered
-    # heights above the floor and the length of the walked path are metric
-    assert json.loads((dataset / "export.json").read_text())["sequences"] == {"seq-01": "seq-01",
-                                                                               "seq-02": "seq-02"}
+    assert set(table["split"]) == {"train", "test"} and len(table) == stats.n_registered
+    assert set(json.loads((dataset / "export.json").read_text())["sequences"]) == {"walk1", "walk2"}
     p = table.sort_values("image")[["px", "py", "pz"]].to_numpy(float)
     assert float(np.median(p[:, 1])) == pytest.approx(height, rel=0.01)  # by construction
-    assert len(table) == len(gt), "precondition: every frame registers (see the module docstring)"
     true_p = gt.sort_index()[["px", "py", "pz"]].to_numpy(float)
     half = N_FRAMES // 2
     length = np.linalg.norm(np.diff(p[:half], axis=0), axis=1).sum()
     true_length = np.linalg.norm(np.diff(true_p[:half], axis=0), axis=1).sum()
     # the camera-height scale: within 1 % in the margin runs (module docstring)
     assert length == pytest.approx(true_length, rel=0.1)
-    assert "scale" in capsys.readouterr().out
+    assert "scale" in printed
     with pytest.raises(DataError, match="exists"):
         pg.export_training_set(out, dataset)

@@ -18,22 +18,26 @@ notebooks:
   # profile (2.3's, the lab of 3.x, the West Wing of 0.4), whose features are extracted anyway
   datasets:
     difficulty_retrieval: [kingscollege, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich, westwing]
+    # and only those are rendered (the book's hour): the other 14 enter the tables by their planned
+    # poses — the sizes, the extents and the pose oracle read no image; paper renders them all
+    render_scenes: [kingscollege, uni_meeting, uni_kitchen, uni_conference, uni_coffee, uwa_lab_rich, westwing]
   2.1-loss-formulations:
     frame_scale: 0.25    # Chess: 1000 training / 500 test / 500 novel-path frames (the suite's book scale is 1/20)
     seeds: [0, 1, 2]
     loss_ids: ["0", "1", "2", "3", "4", "5", "6", "6*", "7", "8", "9"]
     theta_ids: ["6"]
     reduction_ids: ["6"]   # the proposed loss (paper: ID 0 too); the book's hour
-    iterations: 600      # the training preset cpu-shared (every chapter's default); 2.2 draws the learning curve
+    iterations: 400      # the book's hour: the cpu-shared preset's 600 cost a third more everywhere (ID 0 on
+                         # this split: 0.207 m / 9.7° at 400, 0.198 m / 9.2° at 600); 2.2 draws the learning curve
     n_crops: 3           # PoseNet's random 224 crops: each training frame's centre crop and two random ones
                          # (the README's performance table: what they buy against the centre crop alone)
   2.2-hyperparameters:
     frame_scale: 0.25
     seeds: [0, 1, 2]
     scales: []           # the book's hour: the thesis' rotation-factor axis alone (2.1's runs); paper: [0.5, 2.0]
-    beta_scales: [1.0, 0.1, 0.01, 0.003, 0.001]   # 3 decades; 1 and 0.003 are 2.1's runs (the book's hour: 0.0003 dropped)
-    curve_budgets: [150, 300, 1200]
-    iterations: 600
+    beta_scales: [1.0, 0.01, 0.003, 0.001]   # 3 decades; 1 and 0.003 are 2.1's runs (the book's hour: 0.1 and 0.0003 dropped)
+    curve_budgets: [200, 800]   # half and twice the book's 400 (2.1's runs)
+    iterations: 400
     n_crops: 3           # chapter 2.1's runs (the same Chess features)
   2.3-benchmark:
     # the chapter's budget (≤ 20 min cold on 2 cores, after 2.1; the whole book ≤ 1 h): the six
@@ -46,17 +50,17 @@ notebooks:
     frame_scales: {chess: 0.25}
     other_methods: [geometric, bayesian]
     other_scenes: [chess]
-    max_queries: 30
+    max_queries: 20      # the structure-based column: SIFT + PnP on 20 test frames a scene
     seeds: [0, 1, 2]
-    iterations: 600
+    iterations: 400
     n_crops: 3           # chapter 2.1's (its Chess runs are 2.1's)
     cost_batch: 32
     cost_batches: [1, 32]
-    cost_runs: 3
+    cost_runs: 2
   # refinement (issue 13): chapter 2.1's Chess networks (ID 0, ID 6, seed 0: cached runs) refined
   4.1-refinement:
     frame_scale: 0.25
-    iterations: 600
+    iterations: 400
     n_crops: 3           # chapter 2.1's Chess networks
     max_queries: 100
     scan_stations: 6
@@ -79,15 +83,16 @@ notebooks:
     # paper trains the network on every one
     network_variants: ["photoreal (the true scene)", "Poisson mesh, scan colours"]
     seeds: [0, 1, 2]
-    iterations: 600
+    iterations: 400
     max_queries: 50
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50, 100], timing_scale: 0.25, timing_exhaustive_max: 50, building_frames: 40, building_stride: 10, photo_frames: 120}
+  # 1.1's SfM timing study at 25 and 50 frames, every matcher (the book's hour; paper: 100 to 1000)
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50], timing_scale: 0.25, timing_exhaustive_max: 50, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
-  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 600}
-  3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 600}
-  3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 600}
-  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 600, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20}
-  your-own-room: {n_sequences: 5, frames: 30, camera_scale: 0.25, iterations: 600}
+  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 400}
+  3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 400}
+  3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 400}
+  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 400, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20}
+  your-own-room: {n_sequences: 5, frames: 30, camera_scale: 0.25, iterations: 400}

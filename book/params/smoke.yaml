@@ -16,11 +16,14 @@ notebooks:
   results: {}      # reads the executed chapters: executed last
   datasets:
     suite_scenes: [chess, uni_office, shopfacade, uwa_lab_plain, uwa_lab_rich]
+    # the plain lab by its planned poses alone: the book's path (it renders only what later chapters use)
+    render_scenes: [chess, uni_office, shopfacade, uwa_lab_rich]
+    difficulty_retrieval: [chess, uni_office, shopfacade, uwa_lab_rich]
   0.1-lidar-renders: {}   # 2 stations, 64 px, 3 variants, one seed, 10 iterations
   0.2-building-photogrammetry: {}
   0.3-room-photogrammetry-plain: {}
   1.1-room-photogrammetry-rich: {timing_frames: [20], timing_sequences: 2}  # exercises every matcher
-  scenes: {sfm_frames: 60, sfm_size: 320}
+  scenes: {sfm_frames: 60, sfm_size: 320, scenes: [chess, shopfacade, uni_office, uwa_lab_rich, westwing]}  # book: all 21
   # two crops a training frame, as the book's three: the code path of several crops runs in CI
   # (2.3's cost table once raised on it at book only)
   2.1-loss-formulations: {n_crops: 2}
@@ -30,5 +33,5 @@ notebooks:
   0.4-amcl-baseline: {}   # the notebooks' defaults: 3 frames/s, 160×120, 10 iterations, one task
   3.1-simple-paths: {}
   3.2-compound-paths: {}
-  3.3-video-to-robot: {}   # 1.1's smoke capture (cached), a 2-station scan, one start–goal pair
+  3.3-video-to-robot: {retrieval_places: 12}   # 1.1's smoke capture (cached), a 2-station scan, one start–goal pair
   your-own-room: {}   # three rendered walks of 15 frames, 40 iterations

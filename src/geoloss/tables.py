@@ -14,13 +14,14 @@ thesis_scene_for = thesis.scene_for
 
 
 def dataset_sizes(root: str | Path | None = None,
-                  extra: Mapping[str, str | Path] | None = None) -> pd.DataFrame:
+                  extra: Mapping[str, str | Path | pd.DataFrame] | None = None) -> pd.DataFrame:
     """``tab:datasetsizes`` recomputed for the datasets present under ``root``, beside the thesis.
 
     Ours: the extents of the camera positions (max − min per axis, metres), the numbers of
     training and test images. One row per thesis scene (ours empty where absent) plus one per
     present dataset that the thesis does not have. ``extra`` adds datasets that live elsewhere
-    (e.g. the rendered synthetic suite in the step cache): ``{"synthetic/chess": path}``.
+    (e.g. the rendered synthetic suite in the step cache): ``{"synthetic/chess": path}``, or
+    their pose table (a suite scene's planned poses, not rendered).
     """
     paper = thesis.dataset_sizes().rename(
         columns={"extents_m": "thesis_extents_m", "n_train": "thesis_n_train",
@@ -32,7 +33,7 @@ def dataset_sizes(root: str | Path | None = None,
         dataset, _, scene = source.partition("/")
         found.append((dataset, scene, path))
     for dataset, scene, path in found:
-        summary = datasets.summarize(datasets.read_dataset(path))
+        summary = datasets.summarize(path if isinstance(path, pd.DataFrame) else datasets.read_dataset(path))
         match = thesis_scene_for(dataset, scene)
         ours.append({
             "dataset": match[0] if match else dataset,

@@ -309,6 +309,10 @@ def _diverged(out: Path, step: int, what: str) -> GeolossError:
                         "no checkpoint of it is written")
 
 
+#: steps between the checks that every updated weight is finite (and before every checkpoint)
+NONFINITE_EVERY = 25
+
+
 def _first_nonfinite(named: list[tuple[str, Tensor]]) -> str | None:
     """The name of the first tensor of ``named`` holding inf or NaN (one sync when all are finite)."""
     if not named or bool(torch.stack([t.detach().isfinite().all() for _, t in named]).all()):
@@ -432,18 +436,23 @@ def train(
             for group in optimizer.param_groups:
                 group["lr"] = config.lr_at(step)
             optimizer.step()
+            done = step + 1
+            checkpoint_now = done % config.checkpoint_every == 0 or done == config.iterations
             # only what this step updated: a frozen or idle tensor (the auxiliary heads when the
-            # final regressor trains alone: 4 M floats) cannot have changed, and was checked on load
-            bad = _first_nonfinite([(n, t) for n, t in trained if t.grad is not None])
-            if bad is not None:
-                raise _diverged(out, step, f"the update made {bad} inf or NaN")
+            # final regressor trains alone: 4 M floats) cannot have changed, and was checked on
+            # load. Every NONFINITE_EVERY steps and before every checkpoint (so none holds inf or
+            # NaN): the check cost 5 of a step's 34 ms on the book's head; between checks a
+            # weight gone inf or NaN makes the next step's loss so, which stops the run as well
+            if checkpoint_now or step % NONFINITE_EVERY == 0:
+                bad = _first_nonfinite([(n, t) for n, t in trained if t.grad is not None])
+                if bad is not None:
+                    raise _diverged(out, step, f"the update made {bad} inf or NaN")
             record = {"step": step, "epoch": epoch, "loss": total.item()}
             record.update({k: float(v.detach()) for k, v in terms.items()})
             log.write(json.dumps(record) + "\n")
             if step % 50 == 0:
                 bar.set_postfix(loss=f"{record['loss']:.3g}")
-            done = step + 1
-            if done % config.checkpoint_every == 0 or done == config.iterations:
+            if checkpoint_now:
                 # finite but huge weights (lr 1e30) overflow in the forward pass: the next
                 # step's loss would show it, but this checkpoint must not keep them
                 if not _predicts_finitely(model, x):

@@ -146,7 +146,7 @@ def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | Non
     names = list(methods) if methods is not None else list(dict.fromkeys(runs["method"]))
     shape = (base.crop, base.crop)
     rows = []
-    for name in names:
+    for name in names:  # the timings first, with nothing else running in this process' cores
         model = regimes.build_model(replace(METHODS[name].make(base), regime="finetune", n_crops=1))
         row: dict[str, Any] = {"method": name, "thesis name": METHODS[name].thesis_name}
         trained = runs.loc[runs["method"] == name, "train_seconds"] if len(runs) else []
@@ -154,14 +154,18 @@ def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | Non
         for b in batch_sizes:
             ms = evaluate.latency(model, (b, 3, *shape), n_warmup=2, n_runs=n_runs)
             row[f"inference ms/frame (batch {b})"] = ms["ms_per_frame_median"]
-        # in a fresh process: memory this one's allocator already holds would not be counted
-        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            memory = pool.submit(_memory_mib, METHODS[name].make(base).to_dict(), shape,
-                                 train_batch).result()
-        row[f"training MiB (batch {train_batch})"] = memory["train"]
-        row["inference MiB (batch 1)"] = memory["inference"]
-        row["model MB"] = memory["model_MB"]
         rows.append(row)
+    # then the memory, each method in a fresh process (memory this one's allocator already holds
+    # would not be counted), two at once: a process' peak is its own, whatever runs beside it
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"),
+                             max_tasks_per_child=1) as pool:
+        futures = [pool.submit(_memory_mib, METHODS[name].make(base).to_dict(), shape, train_batch)
+                   for name in names]
+        for row, future in zip(rows, futures, strict=True):
+            memory = future.result()
+            row[f"training MiB (batch {train_batch})"] = memory["train"]
+            row["inference MiB (batch 1)"] = memory["inference"]
+            row["model MB"] = memory["model_MB"]
     if structure is not None and len(structure):
         rows.append({"method": STRUCTURE, "thesis name": thesis.THESIS_METHODS[STRUCTURE],
                      "training s (mean)": float(structure["map_seconds"].mean()),

@@ -38,17 +38,28 @@ def resolve_dataset(scene: str, profile: str, seed: int = 0,
 
 
 def render_suite(profile: str, names: Iterable[str] | None = None, seed: int = 0,
-                 progress: bool = True) -> dict[str, Path]:
+                 progress: bool = True, render: Iterable[str] | None = None) -> dict[str, Path | pd.DataFrame]:
     """Render the synthetic suite (or ``names`` of it) at ``profile`` through the step cache;
-    returns ``{"synthetic/<name>": folder}`` (what :func:`geoloss.tables.dataset_sizes` takes)."""
+    returns ``{"synthetic/<name>": folder}`` (what :func:`geoloss.tables.dataset_sizes` takes).
+
+    ``render`` (None: all) names the scenes whose frames are rendered; the others enter as the
+    pose table they would have (:func:`geoloss.scenes.suite.planned_poses`: the same splits,
+    counts and poses, no images), which is all a table of sizes, extents or the pose oracle reads
+    — the book renders only the scenes its later chapters train on."""
     from tqdm.auto import tqdm
 
     names = list(names) if names is not None else list(suite.SCENES)
-    return {f"synthetic/{name}": suite.render_scene(name, profile, seed)
+    rendered = set(names) if render is None else {str(n) for n in render}
+    unknown = rendered - set(suite.SCENES)
+    if unknown:
+        raise DataError(f"render: unknown suite scene(s) {', '.join(sorted(unknown))}; known: "
+                        f"{', '.join(suite.SCENES)}")
+    return {f"synthetic/{name}": (suite.render_scene(name, profile, seed) if name in rendered
+                                  else suite.planned_poses(name, profile, seed))
             for name in tqdm(names, desc=f"suite ({profile})", unit="scene", disable=not progress)}
 
 
-def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool | Iterable[str] = True,
+def split_difficulty(folders: Mapping[str, str | Path | pd.DataFrame], retrieval: bool | Iterable[str] = True,
                      progress: bool = True) -> pd.DataFrame:
     """How hard each dataset's test split is, before any network is trained: per dataset and
     test split (``test``, and ``novel`` where there is one) the frames, the **pose oracle** (the
@@ -59,12 +70,17 @@ def split_difficulty(folders: Mapping[str, str | Path], retrieval: bool | Iterab
     cache the spatial head trains on — the book's regime —, so the chapters that train on these
     datasets extract nothing again. ``retrieval`` may name the datasets to retrieve on (a key of
     ``folders`` or the part after its ``/``: ``"chess"`` for ``"synthetic/chess"``); the others'
-    retrieval columns are NaN (extracting every frame's features costs minutes)."""
+    retrieval columns are NaN (extracting every frame's features costs minutes). A value may be
+    a pose table instead of a folder (a suite scene not rendered: :func:`render_suite`'s
+    ``render``): its oracle columns are computed, retrieval on it is an error (no images)."""
     from tqdm.auto import tqdm
 
     rows = []
     for name, folder in tqdm(list(folders.items()), desc="splits", unit="dataset", disable=not progress):
-        table = datasets.read_dataset(folder)
+        table = folder if isinstance(folder, pd.DataFrame) else datasets.read_dataset(folder)
+        if isinstance(folder, pd.DataFrame) and _wanted(retrieval, name):
+            raise DataError(f"{name}: retrieval needs its images, and it was not rendered (only its "
+                            "poses: render_suite's render); leave it out of difficulty_retrieval")
         for split in ("test", "novel"):
             if not (table["split"] == split).any():
                 continue

@@ -30,6 +30,7 @@ import json
 import shutil
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -44,6 +45,9 @@ from geoloss.scenes.render import RenderOptions, render_frames
 from geoloss.scenes.trajectories import Trajectory, arc_walk, handheld, survey
 from geoloss.scenes.writers import SevenScenesSink, write_mesh_ply
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 __all__ = [
     "SCENES",
     "SCENES_VERSION",
@@ -52,6 +56,7 @@ __all__ = [
     "camera_for",
     "plan_sequences",
     "look_targets_in",
+    "planned_poses",
     "render_scene",
     "scene_spec",
     "suite_table",
@@ -318,6 +323,27 @@ def render_scene(name: str, profile: str = "smoke", seed: int = 0, out: str | Pa
         shutil.copytree(path, out)
         return out
     return path
+
+
+def planned_poses(name: str, profile: str = "smoke", seed: int = 0) -> pd.DataFrame:
+    """The pose table (:data:`geoloss.datasets.TABLE_COLUMNS`) that :func:`render_scene` would
+    write for ``name`` at ``profile``, without rendering a frame: the planned sequences' poses,
+    splits and frame names (``<name>/seq-XX/frame-XXXXXX.color.png``, files that do not exist).
+    What a table of sizes, extents or the pose oracle needs, in a second instead of minutes."""
+    from geoloss.datasets import table_from_poses
+
+    prof = get_profile(profile)
+    plan = plan_sequences(name, prof, seed, build_scene(name, seed))
+    images, ps, qs, seqs, splits = [], [], [], [], []
+    for item in plan:
+        traj: Trajectory = item["trajectory"]
+        folder = f"seq-{item['sequence']:02d}"
+        images += [f"{name}/{folder}/frame-{i:06d}.color.png" for i in range(len(traj))]
+        ps.append(traj.p)
+        qs.append(traj.q)
+        seqs += [folder] * len(traj)
+        splits += [item["split"]] * len(traj)
+    return table_from_poses(images, np.concatenate(ps), np.concatenate(qs), seqs, splits)
 
 
 def suite_table(profile: str | None = None) -> list[dict]:
