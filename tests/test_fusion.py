@@ -335,3 +335,96 @@ def test_a_camera_localiser_runs_on_a_recording_open_loop():
     summary = amcl_summary({"hallway": trace})
     assert summary.loc["hallway", "final_error_m"] == pytest.approx(trace.error_m.iloc[-1])
     assert "final_clusters" not in summary
+
+
+def _hallway_drive(n: int = 96, speed: float = 0.5, fps: float = 3.0):
+    """A straight hallway drive along x (true poses, exact odometry) at ``speed`` m/s."""
+    x = 14.0 + speed * np.arange(n) / fps
+    truth = np.stack([x, np.full(n, 4.5), np.full(n, math.pi / 2)], axis=1)
+    return truth, truth.copy()
+
+
+def test_a_streak_of_rejected_fixes_is_compared_after_the_odometry_moved_it():
+    """Sensor resetting in a hallway driven at 0.5 m/s with a fix every 4th frame at 3 Hz:
+    consecutive right fixes lie 0.67 m apart, beyond ``agree_m`` (0.5 m) unless the streak is
+    moved by the odometry between them. A cloud started 4 m off (a wrong first fix, one door
+    period away) must reset onto the agreeing fixes; comparing the raw fixes it never did."""
+    truth, odometry = _hallway_drive()
+    f = VisualFixFilter(sigma_p=0.1, sigma_h=0.1, seed=0)
+    f.correct(truth[0] + [4.0, 0.0, 0.0])  # the wrong first fix
+    for i in range(1, len(truth)):
+        f.predict(*_decompose(odometry[i - 1], odometry[i]))
+        if i % 4 == 0:
+            f.correct(truth[i])
+    assert f.resets >= 1
+    assert math.dist(f.estimate()[:2], truth[-1][:2]) < 0.2
+
+
+def _periodic_fixes(truth: np.ndarray, every: int = 4, seed: int = 0):
+    """Fixes as refinement gives them in a hallway of identical doors (the West Wing's in
+    chapter 0.4: about a third one door period off): right (σ 5 cm) two times in three,
+    otherwise one door period (4 m) ahead — later behind —, and the very first fix is wrong;
+    never three right ones in a row, which a single filter would need to reset."""
+    rng = np.random.default_rng(seed)
+    fixes, offset = {}, 4.0
+    for k, i in enumerate(range(0, len(truth), every)):
+        wrong = k % 3 == 0
+        shift = [offset if wrong else 0.0, 0.0, 0.0]
+        fixes[i] = truth[i] + shift + np.r_[rng.normal(0, 0.05, 2), 0.0]
+        if k % 12 == 11:
+            offset = -offset
+    return fixes
+
+
+def test_several_hypotheses_find_the_right_door_where_one_filter_keeps_the_wrong():
+    """The hallway's repeating doors (issue 23's hallway drive): the first fix is one door
+    period off and later wrong fixes come in bursts. One filter initialised on the wrong door
+    takes the right fixes as outliers it would reset from only when three in a row agree —
+    the wrong ones between confirm it — and a bank of hypotheses scores each place by
+    the fixes that agree with it lately and ends on the right door. Both see the same fixes."""
+    from geoloss.navigation.fusion import CameraParticleFilter
+
+    truth, odometry = _hallway_drive()
+    fixes = _periodic_fixes(truth)
+
+    class Fixes:
+        def __init__(self):
+            self.i = -1
+
+        def __call__(self, frame, belief):
+            self.i += 1
+            return fixes.get(self.i)
+
+    ends = {}
+    for hypotheses in (1, 4):
+        loc = CameraParticleFilter(Fixes(), 0.1, 0.1, seed=0, hypotheses=hypotheses)
+        loc.reset(np.full(3, np.nan))
+        for i in range(len(truth)):
+            est = loc.update(odometry[i], None, truth[i])
+        ends[hypotheses] = math.dist(est[:2], truth[-1][:2])
+        assert len(loc._bank) <= hypotheses
+    assert ends[4] < 0.2, ends
+    assert ends[1] > 3.0, ends  # the single filter is fooled on the same fixes
+
+
+def test_refined_fixes_independent_of_the_belief_start_from_the_global_localiser():
+    from geoloss.navigation.fusion import RefinedFixes
+
+    class Refiner:
+        def __init__(self):
+            self.starts = []
+
+        def refine(self, image, p, q):
+            self.starts.append(np.array([p[0], p[2]]))
+            return {"accepted": True, "p": p, "q": q}
+
+    class Retrieval:
+        def floor_poses(self, frames):
+            assert isinstance(frames[0], np.ndarray)  # a recording's image, passed as it is
+            return [np.array([5.0, 1.0, 0.0])]
+
+    refiner = Refiner()
+    fix = RefinedFixes(refiner, Retrieval(), from_belief=False)(np.zeros((4, 4, 3), np.uint8), np.array([9.0, 9.0, 0.0]))
+    assert len(refiner.starts) == 1 and np.allclose(refiner.starts[0], [5.0, 1.0]) and np.allclose(fix[:2], [5.0, 1.0])
+    with pytest.raises(ValueError, match="predictor"):
+        RefinedFixes(refiner, None, from_belief=False)

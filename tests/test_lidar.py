@@ -25,6 +25,23 @@ def test_stations_lie_in_the_room_at_the_scanner_height(lab):
     assert (where[:, [0, 2]] >= lo[[0, 2]]).all() and (where[:, [0, 2]] <= hi[[0, 2]]).all()
 
 
+def test_a_corridors_stations_line_its_length_and_a_rooms_ring_its_middle():
+    """The West Wing's hallway (29 m × 0.8 m of camera region) is scanned along its centre line,
+    evenly, half a spacing from each end — a ring there would scan its middle only; its lobby
+    (a room) gets the ring; an unknown region is one line naming the scene's regions."""
+    scene = suite.build_scene("westwing")
+    lo, hi = (np.asarray(v, float) for v in scene.regions["hallway"])
+    where = lidar.stations(scene, 12, region="hallway")
+    spacing = (hi[0] - lo[0]) / 12
+    assert np.allclose(where[:, 2], (lo[2] + hi[2]) / 2) and np.allclose(where[:, 1], 1.4)
+    assert np.allclose(np.diff(where[:, 0]), spacing)
+    assert where[0, 0] == pytest.approx(lo[0] + spacing / 2) and where[-1, 0] == pytest.approx(hi[0] - spacing / 2)
+    ring = lidar.stations(scene, 5)  # the first region, the lobby: a ring about its centre
+    assert np.ptp(ring[:, 2]) > 1.0 and np.ptp(ring[:, 0]) > 1.0
+    with pytest.raises(ValueError, match="regions.*lobby"):
+        lidar.stations(scene, 3, region="attic")
+
+
 def test_the_scan_lies_on_the_true_surface_within_its_noise(lab):
     """Ranges have σ = 5 mm of noise and the cloud is averaged on a 1 cm grid: the points sit on
     the true triangles to within a few mm (3σ bounds the 90th percentile with room to spare)."""

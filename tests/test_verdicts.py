@@ -349,6 +349,20 @@ def test_the_navigation_verdicts():
                             "network_median_error_m": [0.3, np.nan]}, index=["hallway", "lab"])
     amcl, visual = navigation.amcl_verdict(summary, "hallway", "lab")
     assert (amcl.status, visual.status) == ("confirmed", "confirmed")
+    # the network 5 m off along the hallway: images' verdict rests on the camera localiser's trace
+    lost = summary.assign(network_median_error_m=[5.0, np.nan])
+    assert navigation.amcl_verdict(lost, "hallway", "lab")[1].status == "inconclusive"
+    camera = pd.DataFrame({"final_error_m": [0.1], "first_converged_s": [4.0]}, index=["hallway (camera)"])
+    amcl, visual = navigation.amcl_verdict(pd.concat([lost, camera]), "hallway", "lab", camera="hallway (camera)")
+    assert (amcl.status, visual.status) == ("confirmed", "confirmed")
+    assert "camera localiser (final)" in visual.why and "0.10 m" in visual.evidence
+    far = pd.concat([lost, camera.assign(final_error_m=4.0)])
+    assert navigation.amcl_verdict(far, "hallway", "lab", camera="hallway (camera)")[1].status == "inconclusive"
+    never = pd.concat([lost, camera.assign(final_error_m=np.nan, first_converged_s=np.nan)])
+    visual = navigation.amcl_verdict(never, "hallway", "lab", camera="hallway (camera)")[1]
+    assert visual.status == "inconclusive" and "never localises" in visual.evidence
+    assert navigation.amcl_verdict(summary.drop(columns="network_median_error_m"), "hallway", "lab")[1].status \
+        == "not tested here"
     episodes = pd.DataFrame({"success_rate": [1.0, 0.9], "spl": [0.9, 0.8], "collisions": [0, 1], "episodes": [2, 2]},
                             index=["ground truth", "network"])
     assert navigation.closed_loop_verdict(episodes).status == "inconclusive"  # 2 episodes

@@ -91,7 +91,8 @@ notebooks:
   1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50], timing_scale: 0.25, timing_exhaustive_max: 50, building_frames: 40, building_stride: 10, photo_frames: 120}
   scenes: {sfm_frames: 150, sfm_size: 480}
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
-  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 400}
+  # the hallway's camera localiser (issue 23): a 12-station scan along the hallway, its depth-9 mesh, 120 places
+  0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 400, scan_stations: 12, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 9, retrieval_places: 120}
   3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 400}
   3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 400}
   3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 400, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20}

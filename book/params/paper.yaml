@@ -66,7 +66,7 @@ notebooks:
   1.1-room-photogrammetry-rich: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, seeds: [0, 1, 2], iterations: 30000, training: thesis, timing_frames: [100, 250, 500, 1000], timing_scale: 0.25, building_frames: 200, building_stride: 5, photo_frames: 1000}
   scenes: {sfm_frames: 300, sfm_size: 480}   # exhaustive matching: 4x the book's pairs
   # navigation: the thesis' 30 frames/s at the Kinect's 640×480, the network fine-tuned end to end
-  0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, training: thesis, iterations: 30000}
+  0.4-amcl-baseline: {fps: 30.0, camera_scale: 1.0, max_particles: 5000, training: thesis, iterations: 30000, scan_stations: 12, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 9, retrieval_places: 200, fix_every: 30}
   3.1-simple-paths: {fps: 30.0, camera_scale: 1.0, training: thesis, iterations: 30000}
   3.2-compound-paths: {fps: 30.0, camera_scale: 1.0, n_tasks: 50, training: thesis, iterations: 30000}
   3.3-video-to-robot: {n_sequences: 15, frames: 220, camera_scale: 0.25, stride: 5, matcher: sequential, test_sequences: 5, scan_stations: 9, scan_face_px: 320, scan_photo_px: 960, mesh_depth: 9, training: thesis, iterations: 30000, robot_views: 2000, retrieval_places: 120, kinect_scale: 1.0, n_tasks: 50}

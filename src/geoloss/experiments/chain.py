@@ -27,8 +27,9 @@ import pandas as pd
 from geoloss.navigation.floormap import FloorMap
 from geoloss.verdicts import Verdict
 
-__all__ = ["LOCALISERS", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence", "localisers", "map_table", "reconstructed_map",
-           "robot_maps", "tasks", "with_robot_views"]
+__all__ = ["LOCALISERS", "SCANNED_LOCALISER", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence",
+           "localisers", "map_table", "reconstructed_map", "robot_maps", "scanned_localiser", "tasks",
+           "with_robot_views"]
 
 #: the chapter's localisers, in table order (``localisers`` builds any subset)
 LOCALISERS = ("ground truth", "AMCL (reconstructed map)", "network + odometry (particle filter)",
@@ -216,6 +217,38 @@ def localisers(names: list[str], *, predictor: Any, network: dict[str, Any], mes
             0.1, 0.1, seed=seed, name="SIFT + PnP + odometry (particle filter)"),
     }
     return {name: build[name]() for name in names}
+
+
+#: :func:`scanned_localiser`'s name in tables and plots
+SCANNED_LOCALISER = "retrieval + refinement on a scan, odometry (hypotheses)"
+
+
+def scanned_localiser(scene_name: str, camera: Any, height: float, floor: FloorMap, *, region: str | None = None,
+                      stations: int = 6, face_px: int = 160, photo_px: int = 480, depth: int = 8,
+                      places: int = 120, headings: int = 12, fix_every: int = 4, hypotheses: int = 4,
+                      seed: int = 0) -> tuple[Any, Any]:
+    """A camera localiser made from a laser scan alone, for a place that repeats itself (the West
+    Wing's hallway of identical doors, Experiment 0.4): suite scene ``scene_name`` scanned from
+    ``stations`` stations in its camera ``region`` (:func:`geoloss.scenes.lidar.stations`: along a
+    corridor's centre line), the scan's Poisson mesh (octree ``depth``); every ``fix_every``-th
+    frame :class:`RenderedRetrieval` over that mesh (``places`` free cells of ``floor`` ×
+    ``headings``) picks a view and render-and-compare refinement against the mesh starts from it
+    — never from the belief, so each fix is independent of the others — and a
+    :class:`~geoloss.navigation.fusion.CameraParticleFilter` keeps up to ``hypotheses`` places
+    the fixes have pointed to, scored by how many agreed lately: in a hallway a third of the fixes
+    land a door period or the mirror image off, in runs. ``camera``, ``height``: the robot's
+    camera and its height (m). Returns the localiser (named :data:`SCANNED_LOCALISER`) and the mesh."""
+    from geoloss.experiments.lidar import reconstruction_mesh
+    from geoloss.navigation.fusion import CameraParticleFilter, RefinedFixes
+    from geoloss.refinement import RefineOptions, Refiner
+    from geoloss.scenes.lidar import ScanOptions
+
+    mesh = reconstruction_mesh(scene_name, ScanOptions(stations=stations, face_px=face_px, photo_px=photo_px,
+                                                       region=region), depth)
+    retrieval = RenderedRetrieval(mesh, floor, camera, height, places=places, headings=headings, seed=seed)
+    refiner = Refiner(mesh, camera, RefineOptions(method="match", iterations=2)).prepare()
+    fixes = RefinedFixes(refiner, retrieval, height=height, every=fix_every, from_belief=False)
+    return CameraParticleFilter(fixes, 0.1, 0.1, seed=seed, hypotheses=hypotheses, name=SCANNED_LOCALISER), mesh
 
 
 def _named(localiser: Any, name: str) -> Any:

@@ -534,12 +534,14 @@ def hallway_centre(floor: FloorMap, x0: float, x1: float) -> float:
     return float(floor.to_world(np.array([(best[0] + best[-1]) / 2, 0]))[1])
 
 
-def amcl_verdict(summary: pd.DataFrame, hallway: str, lab: str, converged_m: float = 0.5) -> list[Verdict]:
+def amcl_verdict(summary: pd.DataFrame, hallway: str, lab: str, converged_m: float = 0.5,
+                 camera: str | None = None) -> list[Verdict]:
     """The thesis' claims on AMCL (Experiment 0.4) decided on the traces: ``amcl-hallway``
     (**confirmed** when AMCL ends the hallway drive more than ``converged_m`` from the truth while
     it converges in the lab; **refuted** when it ends converged in the hallway) and
-    ``depth-odometry-insufficient`` (also that the network's median error along the hallway is
-    within ``converged_m``: images localise where depth and odometry do not)."""
+    ``depth-odometry-insufficient`` (also that images localise the hallway: the network's median
+    error along it, or the final error of the camera localiser whose trace is the row ``camera``
+    (:func:`camera_trace`), within ``converged_m``)."""
     h, b = summary.loc[hallway], summary.loc[lab]
     failed_h, ok_lab = h.final_error_m > converged_m, b.final_error_m <= converged_m
     word, why = (("confirmed", "it fails in the hallway and converges in the lab") if failed_h and ok_lab else
@@ -550,18 +552,31 @@ def amcl_verdict(summary: pd.DataFrame, hallway: str, lab: str, converged_m: flo
     net = h.get("network_median_error_m", float("nan")) if "network_median_error_m" in summary else float("nan")
     if not math.isnan(net):
         text += f"; the network trained on the building regresses the hallway frames with a median error of {net:.2f} m"
+    cam = float("nan")
+    if camera is not None and camera in summary.index:
+        row = summary.loc[camera]
+        # a camera localiser that never accepted a fix has no estimate (NaN): it ran and failed
+        cam = float(row.final_error_m) if not math.isnan(row.final_error_m) else math.inf
+        first = row.get("first_converged_s", float("nan"))
+        text += (f"; the camera localiser made from a laser scan of the hallway ({camera}) "
+                 + (f"ends the same drive {cam:.2f} m from the truth" if math.isfinite(cam) else "never localises on the drive")
+                 + (f", first within {converged_m} m after {first:.1f} s" if not math.isnan(first) else ""))
     text += "."
     amcl = Verdict.of("amcl-hallway", word, text, why=f"{why} (within {converged_m} m)")
-    if math.isnan(net):
-        visual = Verdict.of("depth-odometry-insufficient", "not tested here", text, why="no network ran on the hallway")
+    images = {"the network (median)": net, "the camera localiser (final)": cam}
+    ran = {k: v for k, v in images.items() if not math.isnan(v)}
+    within = [k for k, v in ran.items() if v <= converged_m]
+    if not ran:
+        visual = Verdict.of("depth-odometry-insufficient", "not tested here", text,
+                            why="no localiser of images ran on the hallway")
     elif not failed_h:
         visual = Verdict.of("depth-odometry-insufficient", "refuted", text, why="depth and odometry localise the hallway")
-    elif net <= converged_m:
+    elif within:
         visual = Verdict.of("depth-odometry-insufficient", "confirmed", text,
-                            why=f"AMCL fails in the hallway, the network is within {converged_m} m there")
+                            why=f"AMCL fails in the hallway; {' and '.join(within)} within {converged_m} m there")
     else:
         visual = Verdict.of("depth-odometry-insufficient", "inconclusive", text,
-                            why=f"AMCL fails in the hallway, but so does the network (beyond {converged_m} m)")
+                            why=f"AMCL fails in the hallway, but so do the images' localisers (beyond {converged_m} m)")
     return [amcl, visual]
 
 

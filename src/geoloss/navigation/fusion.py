@@ -13,8 +13,9 @@ whatever fix comes. :class:`VisualFixFilter` instead keeps a cloud of poses:
   particle by about the same ε·u and moves nothing; the fix is **accepted** when the cloud
   gives its inlier term the larger share, P(inlier | z) = Σ w (1 − ε)N / Σ w p(z | x) > ½;
 * **sensor resetting** (Lenser & Veloso 2000) — when ``reset_after`` fixes in a row are rejected
-  yet agree with each other (within ``agree_m`` and ``agree_rad`` of the previous one), the cloud
-  is more likely wrong than a run of consistent fixes: ``reset_share`` of the particles are
+  yet agree with each other (within ``agree_m`` and ``agree_rad`` of the previous one moved by
+  the odometry since: a robot driving at 0.5 m/s with a fix a second is half a metre on), the
+  cloud is more likely wrong than a run of consistent fixes: ``reset_share`` of the particles are
   redrawn around the last fix. This is how the filter converges from a wrong start, while an
   isolated outlier, which the next fixes contradict, never resets it.
 
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from geoloss.navigation.robot import ODOMETRY_NOISE, OdometryNoise, _decompose, wrap
+from geoloss.navigation.robot import ODOMETRY_NOISE, OdometryNoise, _compose, _decompose, wrap
 
 __all__ = ["CameraParticleFilter", "NetworkFixes", "NetworkParticleFilter", "RefinedFixes", "StructureFixes",
            "VisualFixFilter"]
@@ -112,6 +113,9 @@ class VisualFixFilter:
         self.particles[:, 0] += tr * np.sin(h)
         self.particles[:, 1] += tr * np.cos(h)
         self.particles[:, 2] = wrap(h + r2)
+        # the rejected fixes of a streak move with the robot, so the next fix is compared with
+        # where the last one would be now
+        self._streak = [_compose(f, rot1, trans, rot2) for f in self._streak]
 
     def _inlier_density(self, fix: np.ndarray) -> np.ndarray:
         d2 = ((self.particles[:, :2] - fix[:2]) ** 2).sum(1)
@@ -170,6 +174,11 @@ class VisualFixFilter:
         self.weights = np.full(n, 1.0 / n)
 
 
+def _rgb(frame: Any) -> np.ndarray:
+    """A frame's colour image: a simulator's frame has ``rgb``; a recording's image is the array."""
+    return frame.rgb if hasattr(frame, "rgb") else np.asarray(frame)
+
+
 def _every(every: int) -> int:
     if int(every) < 1:
         raise ValueError(f"every must be a positive number of frames, got {every!r}")
@@ -184,7 +193,7 @@ class NetworkFixes:
         self.predictor = predictor
 
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
-        return self.predictor.floor_poses([frame.rgb])[0]
+        return self.predictor.floor_poses([_rgb(frame)])[0]
 
 
 class RefinedFixes:
@@ -197,16 +206,23 @@ class RefinedFixes:
     give none. ``height``: the camera above the floor (m); ``every``: refine only every
     ``every``-th frame (a refinement costs about half a second; the odometry carries the rest);
     ``headings``: without a belief, try the network's position at this many headings (its
-    own first, the others evenly spaced)."""
+    own first, the others evenly spaced). ``from_belief=False``: always start from the
+    ``predictor`` (a global localiser), so that every fix is independent of the belief — what a
+    :class:`CameraParticleFilter` with several ``hypotheses`` needs: refined from a wrong belief,
+    a symmetric place's refinement is accepted where the belief put it, and the wrong hypothesis
+    would confirm itself."""
 
     def __init__(self, refiner: Any, predictor: Any | None = None, height: float | None = None,
-                 every: int = 1, headings: int = 1) -> None:
+                 every: int = 1, headings: int = 1, from_belief: bool = True) -> None:
         from geoloss.navigation.simulate import CAMERA_HEIGHT
 
+        if not from_belief and predictor is None:
+            raise ValueError("from_belief=False needs a predictor to start every refinement from")
         self.refiner, self.predictor = refiner, predictor
         self.height = CAMERA_HEIGHT if height is None else float(height)
         self.every, self._frames = _every(every), 0
         self.headings = _every(headings)
+        self.from_belief = bool(from_belief)
 
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
         from geoloss.geometry import yaw
@@ -215,16 +231,18 @@ class RefinedFixes:
         self._frames += 1
         if (self._frames - 1) % self.every:
             return None  # a refinement costs a second or so: only every ``every``-th frame
+        belief = belief if self.from_belief else None
+        rgb = _rgb(frame)
         starts = [] if belief is None else [np.asarray(belief, float)]
         if self.predictor is not None:
-            guess = np.asarray(self.predictor.floor_poses([frame.rgb])[0], float)
+            guess = np.asarray(self.predictor.floor_poses([rgb])[0], float)
             # without a belief, the network's position at several headings: its yaw is often
             # further off than the refiner's reach
             turns = range(self.headings) if belief is None else range(1)
             starts += [guess + np.array([0.0, 0.0, 2 * np.pi * k / self.headings]) for k in turns]
         for start in starts:
             p, q = floor_pose_to_camera(start, self.height)
-            out = self.refiner.refine(frame.rgb, p, q)
+            out = self.refiner.refine(rgb, p, q)
             if out["accepted"]:
                 return np.array([out["p"][0], out["p"][2], float(yaw(np.asarray(out["q"], float)))])
         return None
@@ -251,7 +269,8 @@ class StructureFixes:
         self._frames += 1
         if (self._frames - 1) % self.every:
             return None
-        out = self.localizer.localize(frame.rgb) if self.camera is None else self.localizer.localize(frame.rgb, self.camera)
+        rgb = _rgb(frame)
+        out = self.localizer.localize(rgb) if self.camera is None else self.localizer.localize(rgb, self.camera)
         if not out["success"]:
             return None
         return np.array([out["p"][0], out["p"][2], float(yaw(np.asarray(out["q"], float)))])
@@ -265,32 +284,76 @@ class CameraParticleFilter:
     ``localised``: a fix was accepted within the last ``recent`` frames (fixes that come only
     every few frames, :class:`RefinedFixes`' ``every``, leave frames without any) and the
     cloud's spread is under ``localised_m`` (what :func:`~geoloss.navigation.navigate.navigate`
-    waits for before it drives, with ``localise_first``). Until the first fix the estimate is NaN."""
+    waits for before it drives, with ``localise_first``). Until the first fix the estimate is NaN.
+
+    ``hypotheses`` > 1: in a place that repeats itself (a hallway of identical doors) a wrong fix
+    is not an isolated outlier: the camera may be confidently wrong, one door period or the mirror
+    image off, for several fixes in a row. Then a bank of up to ``hypotheses`` filters is kept:
+    every fix is offered to each; a filter that accepts it scores one, and a fix none accepts
+    starts a new filter around itself (the lowest scored is dropped beyond the cap); scores decay
+    by ``decay`` a fix, so what the fixes have agreed on lately wins, and the estimate is the best
+    scored filter's. The fixes must not depend on the belief (:class:`RefinedFixes`'
+    ``from_belief=False``), or a wrong hypothesis confirms itself."""
 
     def __init__(self, fixes: Any, sigma_p: float, sigma_h: float, seed: int = 0,
                  localised_m: float = 0.3, name: str = "camera + odometry (particle filter)",
-                 recent: int | None = None, **filter_options: Any) -> None:
+                 recent: int | None = None, hypotheses: int = 1, decay: float = 0.95,
+                 **filter_options: Any) -> None:
+        if int(hypotheses) < 1:
+            raise ValueError(f"hypotheses must be a positive number of filters, got {hypotheses!r}")
+        if not 0 < decay <= 1:
+            raise ValueError(f"decay must lie in (0, 1], got {decay!r}")
         self.fixes, self.seed, self.localised_m, self.name = fixes, seed, localised_m, name
+        self.hypotheses, self.decay = int(hypotheses), float(decay)
         # by default as many frames as the fixes' spacing: the last attempt decides
         self.recent = int(recent if recent is not None else getattr(fixes, "every", 1))
         self.options = {"sigma_p": sigma_p, "sigma_h": sigma_h, **filter_options}
 
     def reset(self, start: np.ndarray) -> None:  # the true start is not the camera's to know
-        self.filter = VisualFixFilter(seed=self.seed, **self.options)
+        self._bank: list[list[Any]] = [[VisualFixFilter(seed=self.seed, **self.options), 0.0]]  # [filter, score]
+        self._started = 0
         self.last: np.ndarray | None = None
         self.accepted_last = False
         self._since_accepted = np.inf  # frames since the last accepted fix
 
+    @property
+    def filter(self) -> VisualFixFilter:
+        """The best scored hypothesis' filter (the only one with ``hypotheses=1``)."""
+        return self._bank[0][0]
+
     def update(self, odometry: np.ndarray, frame: Any, truth: np.ndarray) -> np.ndarray:
         odometry = np.asarray(odometry, float)
-        if self.last is not None and self.filter.initialised:
-            self.filter.predict(*_decompose(self.last, odometry))
+        if self.last is not None:
+            motion = _decompose(self.last, odometry)
+            for f, _ in self._bank:
+                if f.initialised:
+                    f.predict(*motion)
         self.last = odometry.copy()
         belief = self.filter.estimate() if self.filter.initialised else None
         fix = self.fixes(frame, belief)
-        self.accepted_last = fix is not None and self.filter.correct(fix)
+        self.accepted_last = fix is not None and self._correct(np.asarray(fix, float))
         self._since_accepted = 0 if self.accepted_last else self._since_accepted + 1
         return self.filter.estimate() if self.filter.initialised else np.full(3, np.nan)
+
+    def _correct(self, fix: np.ndarray) -> bool:
+        """Offer ``fix`` to the bank; True if the best hypothesis after it took it."""
+        if self.hypotheses == 1:
+            return self.filter.correct(fix)
+        took = []
+        for entry in self._bank:
+            entry[1] *= self.decay
+            if entry[0].correct(fix):  # an uninitialised filter takes its first fix
+                entry[1] += 1.0
+                took.append(entry[0])
+        if not took:  # a place no hypothesis holds: a new one around the fix
+            self._started += 1
+            new = VisualFixFilter(seed=self.seed + self._started, **self.options)
+            new.correct(fix)
+            self._bank.append([new, 1.0])
+            took.append(new)
+        self._bank.sort(key=lambda entry: -entry[1])  # stable: among equals the older first
+        del self._bank[self.hypotheses:]
+        return any(self.filter is f for f in took)
 
     @property
     def localised(self) -> bool:

@@ -35,12 +35,17 @@ _FACES = (((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 0, 1), (0, 1, 0)
           ((0, 0, -1), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)), ((0, -1, 0), (0, 0, -1)))
 
 
+#: a camera region this many times longer than wide is a corridor (:func:`stations` lines it)
+CORRIDOR_ASPECT = 3.0
+
+
 @dataclass(frozen=True)
 class ScanOptions:
     """``stations`` scanner positions at ``height_m``; ``face_px``: each of a station's six
     90° range views is ``face_px`` square (points a station: 6 · face_px²); ``photo_px``: its
     colour camera's six views (a scanner's photos are finer than its point spacing);
-    ``range_noise_m``: σ of the range; ``voxel_m``: the cloud is averaged on this grid."""
+    ``range_noise_m``: σ of the range; ``voxel_m``: the cloud is averaged on this grid;
+    ``region``: the scene's camera region the stations stand in (:func:`stations`; None: its first)."""
 
     stations: int = 6
     face_px: int = 160
@@ -49,6 +54,7 @@ class ScanOptions:
     range_noise_m: float = 0.005
     voxel_m: float = 0.01
     seed: int = 0
+    region: str | None = None
 
 
 @dataclass
@@ -76,11 +82,21 @@ class Mesh:
     colours: np.ndarray
 
 
-def stations(scene: Scene, n: int, height_m: float = 1.4) -> np.ndarray:
-    """``n`` scanner positions (n, 3): a ring inside the scene's first camera region (a room's
-    free middle), at ``height_m``; one station sits at the region's centre."""
-    lo, hi = (np.asarray(v, float) for v in next(iter(scene.regions.values())))
+def stations(scene: Scene, n: int, height_m: float = 1.4, region: str | None = None) -> np.ndarray:
+    """``n`` scanner positions (n, 3) at ``height_m`` in one of the scene's camera regions
+    (``region`` by name; None: the first, a room's free middle): in a room a ring with one
+    station at the centre; in a corridor (a region over :data:`CORRIDOR_ASPECT` times longer than
+    wide) evenly along its centre line, half a spacing from each end — a surveyor walks a
+    hallway's length, and a ring would scan its middle only."""
+    if region is not None and region not in scene.regions:
+        raise ValueError(f"scene {scene.name!r} has no region {region!r}; its regions: {list(scene.regions)}")
+    lo, hi = (np.asarray(v, float) for v in scene.regions[region or next(iter(scene.regions))])
     centre, half = (lo + hi) / 2, (hi - lo) / 2
+    (long_axis, short_axis) = (0, 2) if half[0] >= half[2] else (2, 0)
+    if n > 1 and half[long_axis] > CORRIDOR_ASPECT * half[short_axis]:
+        out = np.tile([centre[0], height_m, centre[2]], (n, 1))
+        out[:, long_axis] = lo[long_axis] + (np.arange(n) + 0.5) * (hi[long_axis] - lo[long_axis]) / n
+        return out
     out = [np.array([centre[0], height_m, centre[2]])]
     for k in range(n - 1):
         a = 2 * np.pi * k / max(n - 1, 1)
@@ -121,7 +137,7 @@ def scan(scene: Scene, options: ScanOptions | None = None) -> Scan:
     xs = np.arange(cam.width, dtype=float)
     u, v = np.meshgrid(xs, xs)
     rays_c = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1).reshape(-1, 3)
-    where = stations(scene, options.stations, options.height_m)
+    where = stations(scene, options.stations, options.height_m, options.region)
     points, colours, normals, photos = [], [], [], []
     for station in where:
         views = []

@@ -163,12 +163,14 @@ def plot_episodes(episodes, floor, ncols: int = 3, max_episodes: int = 6):
 
 def plot_amcl_traces(traces: Mapping[str, pd.DataFrame]):
     """Experiment 0.4: AMCL's pose error and particle spread over time per drive (log scale),
-    with the network's error on the same frames where it was measured."""
+    with the network's error on the same frames where it was measured, and any camera
+    localiser's trace (:func:`geoloss.experiments.navigation.camera_trace`) beside them."""
     import matplotlib.pyplot as plt
 
     fig, (ax_e, ax_s) = plt.subplots(1, 2, figsize=(11, 3.8))
     for i, (name, df) in enumerate(traces.items()):
-        ax_e.plot(df.t, df.error_m, c=f"C{i}", label=f"AMCL, {name}")
+        # a camera localiser's trace (camera_trace) has no clusters: its name says what it is
+        ax_e.plot(df.t, df.error_m, c=f"C{i}", label=f"AMCL, {name}" if "clusters" in df else name)
         if "network_error_m" in df:
             ax_e.plot(df.t, df.network_error_m, c=f"C{i}", ls=":", lw=1, label=f"network, {name}")
         ax_s.plot(df.t, df.spread_m, c=f"C{i}", label=name)
