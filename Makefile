@@ -32,11 +32,15 @@ lab: install
 	    $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 ## make test: lint, unit tests, every notebook at the smoke profile, a book build and a headless
-## browser reading it (Debian's chromium, installed here)
+## browser reading it (Debian's chromium, installed here). The test files run on TEST_WORKERS
+## processes (pytest-xdist, a file's tests on one of them: the smoke chapters' module fixture
+## is computed once), so the other tests run beside the smoke chapters: 16.0 min against about
+## 20.4 on this 2-core machine (README, Performance). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
 test: install
 	@bash scripts/system-deps.sh chromium
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 
 ## make test-fast: lint and the tests not marked slow (the inner loop, under a minute)
 test-fast: install

@@ -28,7 +28,8 @@ notebooks:
   # (2.3's cost table once raised on it at book only)
   2.1-loss-formulations: {n_crops: 2}
   2.2-hyperparameters: {n_crops: 2}
-  2.3-benchmark: {n_crops: 2}  # otherwise the notebook's defaults: 3 scenes, every method on one, 10 iterations
+  # the cost table's memory processes for the two methods every scene trains (make test's critical path)
+  2.3-benchmark: {n_crops: 2, cost_methods: [posenet, proposed]}  # otherwise the notebook's defaults: 3 scenes, every method on one, 10 iterations
   4.1-refinement: {n_crops: 2}  # chapter 2.1's smoke networks (cached), 12 queries
   0.4-amcl-baseline: {}   # the notebooks' defaults: 3 frames/s, 160×120, 10 iterations, one task
   3.1-simple-paths: {}
