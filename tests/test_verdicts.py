@@ -355,7 +355,7 @@ def test_the_navigation_verdicts():
     camera = pd.DataFrame({"final_error_m": [0.1], "first_converged_s": [4.0]}, index=["hallway (camera)"])
     amcl, visual = navigation.amcl_verdict(pd.concat([lost, camera]), "hallway", "lab", camera="hallway (camera)")
     assert (amcl.status, visual.status) == ("confirmed", "confirmed")
-    assert "camera localiser (final)" in visual.why and "0.10 m" in visual.evidence
+    assert "camera localiser's final error" in visual.why and "0.10 m" in visual.evidence
     far = pd.concat([lost, camera.assign(final_error_m=4.0)])
     assert navigation.amcl_verdict(far, "hallway", "lab", camera="hallway (camera)")[1].status == "inconclusive"
     never = pd.concat([lost, camera.assign(final_error_m=np.nan, first_converged_s=np.nan)])

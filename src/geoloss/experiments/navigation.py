@@ -558,12 +558,12 @@ def amcl_verdict(summary: pd.DataFrame, hallway: str, lab: str, converged_m: flo
         # a camera localiser that never accepted a fix has no estimate (NaN): it ran and failed
         cam = float(row.final_error_m) if not math.isnan(row.final_error_m) else math.inf
         first = row.get("first_converged_s", float("nan"))
-        text += (f"; the camera localiser made from a laser scan of the hallway ({camera}) "
+        text += ("; the camera localiser made from a laser scan of the hallway "
                  + (f"ends the same drive {cam:.2f} m from the truth" if math.isfinite(cam) else "never localises on the drive")
                  + (f", first within {converged_m} m after {first:.1f} s" if not math.isnan(first) else ""))
     text += "."
     amcl = Verdict.of("amcl-hallway", word, text, why=f"{why} (within {converged_m} m)")
-    images = {"the network (median)": net, "the camera localiser (final)": cam}
+    images = {"the network's median error": net, "the camera localiser's final error": cam}
     ran = {k: v for k, v in images.items() if not math.isnan(v)}
     within = [k for k, v in ran.items() if v <= converged_m]
     if not ran:
