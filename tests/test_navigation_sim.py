@@ -221,3 +221,45 @@ def test_find_recordings_takes_ros1_bags_and_ros2_folders_and_names_what_is_miss
     with pytest.raises(DataError, match=r"c\.bag") as err:
         find_recordings(tmp_path, ["a", "c"])
     assert str(tmp_path) in str(err.value)
+
+
+def test_every_localiser_meets_the_same_sensor_noise_on_a_pair():
+    """A Kinect frame's sensor noise is drawn from its number: the closed-loop drives of chapters
+    3.2 and 3.3 number each pair's frames from the pair's own block (``Kinect.start_at``), so
+    the second localiser on a pair sees the frames the first saw — a paired comparison — instead
+    of continuing the count (its noise then depended on every drive before it)."""
+    from geoloss.experiments import chain
+    from geoloss.experiments.navigation import closed_loop
+    from geoloss.navigation.simulate import DRIVE_FRAMES, Kinect
+    from geoloss.scenes.cameras import get_camera
+
+    class Renderer:  # what the Kinect asks to render: the frame numbers
+        def __init__(self):
+            self.numbers = []
+
+        def render(self, p, q, index, p_open=None, q_open=None):
+            self.numbers.append(index)
+
+    kinect = Kinect.__new__(Kinect)  # the real view / start_at, a stub renderer
+    kinect.camera, kinect.height, kinect.renderer, kinect._index = get_camera("kinect_turtlebot"), 0.45, Renderer(), 0
+    floor = _box_map()
+    maps = {"map": floor, "robot": floor.inflate(KOBUKI.radius), "plan": floor.inflate(KOBUKI.radius + PLAN_MARGIN)}
+    pairs = random_tasks(maps["plan"], 2, min_distance=1.5, seed=1)
+
+    def numbers_per_drive(run):
+        kinect.renderer.numbers.clear()
+        episodes = run()
+        seen, out = kinect.renderer.numbers, []
+        for e in episodes:  # a drive renders its first frame, then one every camera_every steps
+            n = 1 + (len(e.t) - 1) // 2
+            out.append(seen[:n])
+            seen = seen[n:]
+        return out
+
+    a, b = GroundTruth(), GroundTruth()
+    b.name = "ground truth, again"
+    for run in (lambda: chain.drive({"a": a, "b": b}, kinect, maps, pairs, camera_every=2, progress=False),
+                lambda: closed_loop([a, b], kinect, maps, 2, seed=1, progress=False, camera_every=2)[1]):
+        drives = numbers_per_drive(run)
+        assert [d[0] for d in drives] == [1, DRIVE_FRAMES + 1, 1, DRIVE_FRAMES + 1]
+        assert drives[0] == drives[2] and drives[1] == drives[3]  # a's and b's drives: the same frames

@@ -262,15 +262,19 @@ def drive(chosen: dict[str, Any], kinect: Any, maps: dict[str, FloorMap], pairs:
     """Every localiser on every start–goal pair (:func:`~geoloss.navigation.navigate.navigate`:
     planning on ``maps["plan"]``, moving on ``maps["robot"]``, the camera every
     ``camera_every`` control steps; a camera localiser turns on the spot for up to
-    ``localise_first`` s until it is localised). Returns the episodes."""
+    ``localise_first`` s until it is localised). Every localiser meets the same sensor noise on
+    a pair (the Kinect's frames numbered from the pair's, :meth:`~geoloss.navigation.simulate.Kinect.start_at`):
+    the comparison is paired, and a drive does not depend on the drives before it. Returns the episodes."""
     from tqdm.auto import tqdm
 
     from geoloss.navigation.navigate import navigate
+    from geoloss.navigation.simulate import DRIVE_FRAMES
 
     episodes = []
     bar = tqdm(total=len(pairs) * len(chosen), desc="closed loop", unit="drive", disable=not progress)
     for localiser in chosen.values():
         for k, (start, goal) in enumerate(pairs):
+            kinect.start_at(k * DRIVE_FRAMES)
             episodes.append(navigate(localiser, kinect, maps["robot"], maps["plan"], start, goal,
                                      camera_every=camera_every, localise_first=localise_first, seed=seed + k))
             bar.update()

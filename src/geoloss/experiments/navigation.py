@@ -374,16 +374,19 @@ def closed_loop_verdict(summary: pd.DataFrame) -> Verdict:
 def closed_loop(localisers: list, kinect: Kinect, maps: dict[str, FloorMap], n_tasks: int,
                 seed: int = 0, progress: bool = True, **options: Any) -> tuple[pd.DataFrame, list]:
     """Every localiser on the same ``n_tasks`` random start–goal pairs (≥ 1.5 m apart on the
-    planner's map); returns the per-episode table and the episodes (their traces)."""
+    planner's map), each pair with the same sensor noise for every localiser (the Kinect's
+    frames numbered from the pair's); returns the per-episode table and the episodes (their traces)."""
     from tqdm.auto import tqdm
 
     from geoloss.navigation.navigate import navigate, random_tasks
+    from geoloss.navigation.simulate import DRIVE_FRAMES
 
     tasks = random_tasks(maps["plan"], n_tasks, seed=seed)
     episodes, rows = [], []
     bar = tqdm(total=len(tasks) * len(localisers), desc="closed loop", unit="drive", disable=not progress)
     for loc in localisers:
         for k, (start, goal) in enumerate(tasks):
+            kinect.start_at(k * DRIVE_FRAMES)
             ep = navigate(loc, kinect, maps["robot"], maps["plan"], start, goal, seed=seed + k, **options)
             episodes.append(ep)
             rows.append({"task": k, **ep.row()})

@@ -106,6 +106,10 @@ def floor_pose_to_camera(pose: np.ndarray, height: float = CAMERA_HEIGHT) -> tup
     return np.array([pose[0], height, pose[1]]), yaw_pitch_quat(np.asarray(pose[2]))
 
 
+#: frame numbers reserved for one drive (:meth:`Kinect.start_at`): far more than a drive renders
+DRIVE_FRAMES = 1_000_000
+
+
 class Kinect:
     """The robot's camera: renders the scene from floor poses at ``height`` (m). ``camera``:
     a :class:`~geoloss.scenes.cameras.Camera` (default the ``kinect_turtlebot`` preset at
@@ -120,6 +124,12 @@ class Kinect:
         self.height = float(height)
         self.renderer = Renderer(scene, self.camera, RenderOptions(), seed=seed, threads=1)
         self._index = 0
+
+    def start_at(self, index: int) -> None:
+        """Number the next frames from ``index`` + 1: a frame's sensor noise is drawn from the
+        renderer's seed and its number, so drives that start at the same number see the same
+        noise, whatever was rendered before them (:data:`DRIVE_FRAMES` apart per drive)."""
+        self._index = int(index)
 
     def view(self, pose: np.ndarray, previous: np.ndarray | None = None):
         """The :class:`~geoloss.scenes.render.Frame` (rgb, depth, exact p, q) at a floor pose."""
