@@ -235,8 +235,8 @@ def scanned_localiser(scene_name: str, camera: Any, height: float, floor: FloorM
     ``headings``) picks a view and render-and-compare refinement against the mesh starts from it
     — never from the belief, so each fix is independent of the others — and a
     :class:`~geoloss.navigation.fusion.CameraParticleFilter` keeps up to ``hypotheses`` places
-    the fixes have pointed to, scored by how many agreed lately: in a hallway a third of the fixes
-    land a door period or the mirror image off, in runs. ``camera``, ``height``: the robot's
+    the fixes have pointed to, scored by how many agreed lately: in the hallway over a quarter of
+    the accepted fixes land a door period or the mirror image off, several in a row. ``camera``, ``height``: the robot's
     camera and its height (m). Returns the localiser (named :data:`SCANNED_LOCALISER`) and the mesh."""
     from geoloss.experiments.lidar import reconstruction_mesh
     from geoloss.navigation.fusion import CameraParticleFilter, RefinedFixes
