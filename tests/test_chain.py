@@ -64,6 +64,49 @@ def test_the_map_from_a_scan_matches_the_true_map_and_the_robot_moves_on_the_tru
         assert np.hypot(*(start[:2] - goal)) > 0.5
 
 
+def test_drives_split_over_two_processes_give_the_episodes_of_one(lab):
+    """Chapter 3.3 sends its start–goal pairs in blocks to two processes, each building its own
+    localisers from a :class:`chain.Fleet`: since every drive starts afresh (its own frame block,
+    robot seed and localiser reset), the episodes must be those of one process, in the same
+    order — to the bit, or a split would change the chapter's numbers."""
+    truth, _, _ = lab
+    maps = chain.robot_maps(truth, truth)
+    fleet = chain.Fleet(("ground truth", "AMCL (reconstructed map)"), "uwa_lab_rich", maps=maps)
+    pairs = chain.tasks(maps, 3, seed=2)
+    one = chain.drive(fleet, None, None, pairs, progress=False, workers=1)
+    two = chain.drive(fleet, None, None, pairs, progress=False, workers=2)
+    assert [e.localiser for e in one] == ["ground truth"] * 3 + ["AMCL (reconstructed map)"] * 3
+    assert [e.localiser for e in two] == [e.localiser for e in one]
+    for a, b in zip(one, two, strict=True):
+        np.testing.assert_array_equal(a.start, b.start)
+        np.testing.assert_array_equal(a.truth, b.truth)
+        np.testing.assert_array_equal(a.estimate, b.estimate)
+    with pytest.raises(ValueError, match="its own Kinect"):
+        chain.drive(fleet, fleet.kinect(), None, pairs, progress=False)
+
+
+def test_the_rendered_retrieval_database_is_cached_by_what_it_is_made_of(lab, tmp_path, monkeypatch):
+    """Chapter 3.3's drives split over processes each build their localisers; the retrieval
+    database (1440 renders at book) is made once, before the split, and read back."""
+    from geoloss.scenes.cameras import get_camera
+
+    monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path))
+    truth, mesh, _ = lab
+    camera = get_camera("kinect_turtlebot").scaled(0.1)
+    first = chain.RenderedRetrieval(mesh, truth, camera, 0.45, places=2, headings=2)
+    assert first.poses.shape == (4, 3) and first.descriptors.shape == (4, 1280)
+
+    def no_render(*args, **kwargs):
+        raise AssertionError("rendered again")
+
+    monkeypatch.setattr(chain.RenderedRetrieval, "_render", staticmethod(no_render))
+    again = chain.RenderedRetrieval(mesh, truth, camera, 0.45, places=2, headings=2)
+    np.testing.assert_array_equal(again.poses, first.poses)
+    np.testing.assert_array_equal(again.descriptors, first.descriptors)
+    with pytest.raises(AssertionError, match="rendered again"):  # another database: built
+        chain.RenderedRetrieval(mesh, truth, camera, 0.45, places=2, headings=2, seed=1)
+
+
 def test_robot_views_are_added_as_one_training_sequence_at_the_robots_height(lab, tmp_path, monkeypatch):
     from dataclasses import asdict
 

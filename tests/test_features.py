@@ -322,3 +322,25 @@ def test_cli_finetune_regime(scene, cache, tmp_path, geoloss, capsys, monkeypatc
     capsys.readouterr()
     assert geoloss(["evaluate", str(out), "--quiet"]) == 0
     assert "ft: finetune, googlenet, split test" in capsys.readouterr().out
+
+
+def test_lite0_runs_channels_last_with_the_values_of_the_plain_layout():
+    """The backbone keeps its weights and inputs channels-last (about 1.5× faster on the CPU):
+    the features must be those of the plain (NCHW) layout, up to the order of float sums."""
+    import copy
+
+    from geoloss.models.efficientnet import EfficientNetLite0
+
+    net = EfficientNetLite0(pretrained=True, num_classes=None).eval()
+    assert net.stem.conv.weight.is_contiguous(memory_format=torch.channels_last)
+    plain = copy.deepcopy(net).to(memory_format=torch.contiguous_format)
+    x = torch.randn(2, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        fast = net.taps(x, pool=False)[2]
+        # the plain layout's forward, block by block, without the channels-last conversion
+        y = plain.stem(x)
+        for block in plain.blocks:
+            y = block(y)
+        slow = plain.head(y)
+    assert fast.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(fast, slow, rtol=1e-4, atol=1e-4)

@@ -267,6 +267,35 @@ def test_structure_and_refined_fixes_localise_only_every_nth_frame():
         StructureFixes(structure, every=0)
 
 
+def test_a_new_drive_refines_its_first_frame_whatever_the_drive_before_it_left():
+    """Every drive of chapter 3.3 starts afresh (``reset``): a fix every 3rd frame counted on
+    from the last drive would make which frames a drive refines depend on how long the drive
+    before it was — the drives could then not be split over processes with the same episodes."""
+    from geoloss.navigation.fusion import CameraParticleFilter, RefinedFixes, StructureFixes
+
+    class Refiner:
+        def refine(self, image, p, q):
+            return {"accepted": True, "p": p, "q": q}
+
+    class Frame:
+        rgb = None
+
+    class Predictor:
+        def floor_poses(self, frames):
+            return np.array([[1.0, 2.0, 0.3]])
+
+    for fixes in (RefinedFixes(Refiner(), Predictor(), every=3),
+                  StructureFixes(type("S", (), {"localize": lambda self, image: {
+                      "success": True, "p": np.array([1.0, 0.45, 2.0]), "q": np.array([1.0, 0, 0, 0])}})(), every=3)):
+        localiser = CameraParticleFilter(fixes, 0.1, 0.1)
+        localiser.reset(np.zeros(3))
+        for k in range(2):  # a drive of two frames: refined, not refined
+            localiser.update(np.array([0.01 * k, 0.0, 0.0]), Frame(), np.zeros(3))
+        localiser.reset(np.zeros(3))
+        localiser.update(np.zeros(3), Frame(), np.zeros(3))
+        assert localiser.accepted_last, type(fixes).__name__  # the new drive's first frame has its fix
+
+
 def test_a_filter_fed_every_few_frames_is_localised_between_its_fixes():
     """With fixes on every 3rd frame, an accepted fix keeps the filter localised through the two
     frames without one (it would otherwise never say so, and a robot waiting for it would spin

@@ -21,7 +21,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 #: stage of each module prefix (the longest prefix wins), lowest first
 STAGES: dict[str, int] = {
-    "geoloss": 0, "geoloss.errors": 0, "geoloss.paths": 0, "geoloss.cache": 0, "geoloss.geometry": 0,
+    "geoloss": 0, "geoloss.errors": 0, "geoloss.paths": 0, "geoloss.cache": 0, "geoloss.parallel": 0, "geoloss.geometry": 0,
     "geoloss.profiles": 0, "geoloss.thesis": 0, "geoloss.argtypes": 0, "geoloss.config": 0,
     "geoloss.datasets": 1,
     "geoloss.scenes": 2,

@@ -131,6 +131,10 @@ def test_the_benchmark_grid_trains_every_method_and_names_failures(tmp_path, mon
     assert list(cost.index) == ["posenet", "geometric"]
     assert (cost["inference ms/frame (batch 1)"] > 0).all() and (cost["model MB"] > 1).all()
     assert cost.loc["posenet", "training s (mean)"] == pytest.approx(runs_["train_seconds"][0])
+    # the two losses train one network: measured once, the same figures on both rows
+    assert cost.loc["posenet", "network"] == cost.loc["geometric", "network"]
+    for column in ("inference ms/frame (batch 1)", "training MiB (batch 32)", "model MB"):
+        assert cost.loc["posenet", column] == cost.loc["geometric", column]
     # the cost of a chapter trained on several crops a frame (the book's 2.3): the full model it
     # times is built for the finetune regime, which has no crops in a cache (it once raised)
     from dataclasses import replace

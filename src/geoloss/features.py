@@ -53,7 +53,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Features", "HeadModel", "extract_features", "pose_dataset", "weights_fingerprint"]
 
-_FEATURES_VERSION = 1
+_FEATURES_VERSION = 2  # 2: EfficientNet-Lite0 runs channels-last (the same values up to float rounding)
 _TAP_FILES = ("aux1_NC44.npy", "aux2_NC44.npy", "features_NC.npy")
 #: a spatial head's final map, stored N×H×W×C: loaded as an NCHW view in channels-last memory
 #: order, in which the head's 1×1 convolution is a plain matrix product (~3× faster on a CPU)

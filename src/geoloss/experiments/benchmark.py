@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +129,11 @@ def _memory_mib(config: dict[str, Any], shape: tuple[int, int], train_batch: int
             "model_MB": inference["param_bytes"] / 1e6}
 
 
+def _network(config: RunConfig) -> str:
+    """The network a method's config trains, in the cost table's words: backbone and head."""
+    return f"{config.backbone}, {config.head} head"
+
+
 def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | None = None,
                batch_sizes: Iterable[int] = (1, 32), n_runs: int = 10, train_batch: int = 32,
                structure: pd.DataFrame | None = None) -> pd.DataFrame:
@@ -138,34 +144,41 @@ def cost_table(runs: pd.DataFrame, base: RunConfig, methods: Iterable[str] | Non
     (:func:`geoloss.evaluate.peak_memory`) — MiB of weights plus what the step newly touched,
     measured in a fresh process per method (inference first; the few MiB it leaves to the
     allocator may make the training figure that much lower) —
-    and the model's size (MB of parameters and buffers). Rows: the methods of ``runs`` (or
+    and the model's size (MB of parameters and buffers), each measured once per network
+    (``network``: backbone and head; the losses train the same one). Rows: the methods of ``runs`` (or
     ``methods``); with ``structure`` (:func:`structure_benchmark`'s rows) a row for the
     structure-based localiser: mean map-building time, time per query, map size."""
     from geoloss import regimes
 
     names = list(methods) if methods is not None else list(dict.fromkeys(runs["method"]))
     shape = (base.crop, base.crop)
-    rows = []
-    for name in names:  # the timings first, with nothing else running in this process' cores
+    # the losses of tab:lossforms train the same network: inference and memory are measured once
+    # per network (backbone and head) and shown on every method that has it — measuring the
+    # same network again only measures the machine's noise (and cost the book a minute)
+    network_of = {name: _network(METHODS[name].make(base)) for name in names}
+    networks = {net: name for name, net in reversed(network_of.items())}  # net -> its first method
+    measured: dict[str, dict[str, Any]] = {}
+    for net, name in networks.items():  # the timings first, with nothing else running in this process' cores
         model = regimes.build_model(replace(METHODS[name].make(base), regime="finetune", n_crops=1))
-        row: dict[str, Any] = {"method": name, "thesis name": METHODS[name].thesis_name}
-        trained = runs.loc[runs["method"] == name, "train_seconds"] if len(runs) else []
-        row["training s (mean)"] = float(pd.Series(trained).mean()) if len(trained) else None
-        for b in batch_sizes:
-            ms = evaluate.latency(model, (b, 3, *shape), n_warmup=2, n_runs=n_runs)
-            row[f"inference ms/frame (batch {b})"] = ms["ms_per_frame_median"]
-        rows.append(row)
-    # then the memory, each method in a fresh process (memory this one's allocator already holds
+        measured[net] = {f"inference ms/frame (batch {b})":
+                         evaluate.latency(model, (b, 3, *shape), n_warmup=2, n_runs=n_runs)["ms_per_frame_median"]
+                         for b in batch_sizes}
+    # then the memory, each network in a fresh process (memory this one's allocator already holds
     # would not be counted), two at once: a process' peak is its own, whatever runs beside it
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"),
                              max_tasks_per_child=1) as pool:
-        futures = [pool.submit(_memory_mib, METHODS[name].make(base).to_dict(), shape, train_batch)
-                   for name in names]
-        for row, future in zip(rows, futures, strict=True):
+        futures = {net: pool.submit(_memory_mib, METHODS[name].make(base).to_dict(), shape, train_batch)
+                   for net, name in networks.items()}
+        for net, future in futures.items():
             memory = future.result()
-            row[f"training MiB (batch {train_batch})"] = memory["train"]
-            row["inference MiB (batch 1)"] = memory["inference"]
-            row["model MB"] = memory["model_MB"]
+            measured[net].update({f"training MiB (batch {train_batch})": memory["train"],
+                                  "inference MiB (batch 1)": memory["inference"], "model MB": memory["model_MB"]})
+    rows = []
+    for name in names:
+        trained = runs.loc[runs["method"] == name, "train_seconds"] if len(runs) else []
+        rows.append({"method": name, "thesis name": METHODS[name].thesis_name, "network": network_of[name],
+                     "training s (mean)": float(pd.Series(trained).mean()) if len(trained) else None,
+                     **measured[network_of[name]]})
     if structure is not None and len(structure):
         rows.append({"method": STRUCTURE, "thesis name": thesis.THESIS_METHODS[STRUCTURE],
                      "training s (mean)": float(structure["map_seconds"].mean()),
@@ -264,24 +277,31 @@ def structure_benchmark(datasets: Mapping[str, str | Path], options: Any = None,
     ``(rows, failures)`` like :func:`run_benchmark`: a row per scene (``method`` =
     ``active_search``, the :func:`geoloss.evaluate.summary` statistics, ``query_ms`` per test
     frame, ``map_seconds`` to build the map, ``n_points3D``, ``map_MB``, ``folder``)."""
-    from tqdm.auto import tqdm
-
-    from geoloss.errors import GeolossError
+    from geoloss.parallel import side_by_side
     from geoloss.photogrammetry import MapOptions
 
     options = options or MapOptions()
-    rows, failed = [], []
-    for scene, folder in tqdm(list(datasets.items()), desc="active search", unit="scene",
-                              disable=not progress):
-        try:
-            out = _structure_run(Path(folder), options, max_queries)
-        except GeolossError as err:  # no map (too few matches): the scene's cell stays empty
-            failed.append({"scene": scene, "method": STRUCTURE, "seed": 0,
-                           "error": str(err).splitlines()[0]})
-            continue
-        row = json.loads((out / "summary.json").read_text())
-        rows.append({"method": STRUCTURE, "scene": scene, "seed": 0, **row, "folder": str(out)})
+    if progress:
+        print(f"active search: {len(datasets)} scene(s), side by side", flush=True)
+    # the scenes at once: SIFT and the triangulation run on one thread each (deterministic)
+    done = side_by_side(*(partial(_structure_scene, scene, str(folder), options, max_queries)
+                          for scene, folder in datasets.items()), what="the structure-based column")
+    rows = [row for row, _ in done if row is not None]
+    failed = [failure for _, failure in done if failure is not None]
     return pd.DataFrame(rows), pd.DataFrame(failed, columns=["scene", "method", "seed", "error"])
+
+
+def _structure_scene(scene: str, folder: str, options: Any, max_queries: int | None
+                     ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """One scene of :func:`structure_benchmark`: ``(row, None)``, or ``(None, failure)``."""
+    from geoloss.errors import GeolossError
+
+    try:
+        out = _structure_run(Path(folder), options, max_queries)
+    except GeolossError as err:  # no map (too few matches): the scene's cell stays empty
+        return None, {"scene": scene, "method": STRUCTURE, "seed": 0, "error": str(err).splitlines()[0]}
+    row = json.loads((out / "summary.json").read_text())
+    return {"method": STRUCTURE, "scene": scene, "seed": 0, **row, "folder": str(out)}, None
 
 
 def baseline_rows(datasets: Mapping[str, str | Path], base: RunConfig,

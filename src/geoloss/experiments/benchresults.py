@@ -315,7 +315,7 @@ def cost_verdict(cost: pd.DataFrame, a: str = "proposed", b: str = "posenet",
     ratio = float(ta) / float(tb)
     t = thesis.THESIS_BENCHMARK_COST
     quoted = "; ".join(f"{c} {float(cost.loc[a, c]):.1f} against {float(cost.loc[b, c]):.1f}"
-                       for c in cost.columns if c not in ("thesis name", col)
+                       for c in cost.columns if c not in ("thesis name", "network", col)
                        and pd.notna(cost.loc[a, c]) and pd.notna(cost.loc[b, c]))
     evidence = (f"Training time, proposed ÷ default: {ratio:.2f} ({float(ta):.1f} s against "
                 f"{float(tb):.1f} s a run); the same network's {quoted}. The thesis: "

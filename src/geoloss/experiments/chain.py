@@ -17,7 +17,11 @@ a real robot gets by building its map in the capture's frame; the labels' own er
 
 from __future__ import annotations
 
+import hashlib
+import io
 import shutil
+from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +31,7 @@ import pandas as pd
 from geoloss.navigation.floormap import FloorMap
 from geoloss.verdicts import Verdict
 
-__all__ = ["LOCALISERS", "SCANNED_LOCALISER", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence",
+__all__ = ["LOCALISERS", "SCANNED_LOCALISER", "Fleet", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence",
            "localisers", "map_table", "reconstructed_map", "robot_maps", "scanned_localiser", "tasks",
            "with_robot_views"]
 
@@ -153,16 +157,40 @@ class RenderedRetrieval:
 
     def __init__(self, mesh: Any, mapped: FloorMap, camera: Any, height: float, places: int = 60,
                  headings: int = 12, seed: int = 0) -> None:
+        from geoloss.cache import atomic_write_bytes, cached_dir
+
+        # cached by what it is made of (the mesh's and the map's arrays, not their names): a
+        # chapter's drives split over processes each build their localisers, and the database
+        # is the slow part (1440 renders and descriptors at book)
+        digest = hashlib.sha1()
+        for array in (mesh.vertices, mesh.triangles, mesh.colours, mapped.cells):
+            digest.update(np.ascontiguousarray(array).tobytes())
+        config = {"mesh_and_map": digest.hexdigest(), "resolution": float(mapped.resolution),
+                  "origin": [float(v) for v in mapped.origin], "camera": repr(camera), "height": float(height),
+                  "places": int(places), "headings": int(headings), "seed": int(seed), "version": 1}
+
+        def build(folder: Path) -> None:
+            poses, descriptors = self._render(mesh, mapped, camera, height, places, headings, seed)
+            buffer = io.BytesIO()
+            np.savez(buffer, poses=poses, descriptors=descriptors)
+            atomic_write_bytes(folder / "views.npz", buffer.getvalue())
+
+        folder = cached_dir("retrieval-views", config, build, name=f"views-{places}x{headings}")
+        with np.load(folder / "views.npz") as views:
+            self.poses, self.descriptors = views["poses"], views["descriptors"]
+
+    @staticmethod
+    def _render(mesh: Any, mapped: FloorMap, camera: Any, height: float, places: int, headings: int,
+                seed: int) -> tuple[np.ndarray, np.ndarray]:
         from geoloss.navigation.simulate import floor_pose_to_camera
         from geoloss.photogrammetry.sfm import descriptors_of
         from geoloss.refinement import MeshRenderer
 
         xz = _free_floor(mapped, places, np.random.default_rng(seed), distinct=True)
         yaws = np.linspace(-np.pi, np.pi, headings, endpoint=False)
-        self.poses = np.array([[x, z, h] for x, z in xz for h in yaws])
+        poses = np.array([[x, z, h] for x, z in xz for h in yaws])
         renderer = MeshRenderer(mesh, camera)
-        self.descriptors = descriptors_of(renderer.render(*floor_pose_to_camera(pose, height)).rgb
-                                          for pose in self.poses)
+        return poses, descriptors_of(renderer.render(*floor_pose_to_camera(pose, height)).rgb for pose in poses)
 
     def floor_poses(self, frames: list[np.ndarray]) -> np.ndarray:
         """The floor pose (x, z, heading) of each frame's most similar rendered view."""
@@ -256,29 +284,120 @@ def _named(localiser: Any, name: str) -> Any:
     return localiser
 
 
-def drive(chosen: dict[str, Any], kinect: Any, maps: dict[str, FloorMap], pairs: list[tuple], *,
+@dataclass(frozen=True)
+class Fleet:
+    """The localisers of :func:`localisers` named ``names`` and the robot's Kinect, as the plain,
+    picklable inputs that build them — what :func:`drive` needs to drive in other processes (a
+    built localiser holds open3d and pycolmap objects that cannot travel). ``scene``,
+    ``seed``: the true scene the robot drives in and the seed of its layout and its sensor
+    noise; ``kinect_scale``: the Kinect's 640×480 × this; ``checkpoint``: the network's (None
+    when no named localiser needs it); the rest as :func:`localisers`' arguments."""
+
+    names: tuple[str, ...]
+    scene: str
+    seed: int = 0
+    kinect_scale: float = 0.25
+    checkpoint: str | None = None
+    network: dict[str, Any] = field(default_factory=dict)
+    mesh: Any = None
+    maps: dict[str, FloorMap] = field(default_factory=dict)
+    sfm_dir: str | None = None
+    sim: Any = None
+    fix_every: int = 5
+    headings: int = 4
+    retrieval_places: int = 60
+
+    def kinect(self) -> Any:
+        """The robot's Kinect in the true scene."""
+        from geoloss.navigation.simulate import Kinect
+        from geoloss.scenes import build_scene
+
+        return Kinect(build_scene(self.scene, self.seed), scale=self.kinect_scale, seed=self.seed)
+
+    def prepare(self) -> None:
+        """Compute what the localisers share through the step cache (the rendered retrieval
+        database), so that processes building them read it instead of each rendering it."""
+        if "retrieval + refinement + odometry (particle filter)" in self.names:
+            kinect = self.kinect()
+            RenderedRetrieval(self.mesh, self.maps["map"], kinect.camera, kinect.height,
+                              places=self.retrieval_places, seed=self.seed)
+
+    def build(self, kinect: Any | None = None) -> dict[str, Any]:
+        """The localisers (:func:`localisers`), for ``kinect`` (default :meth:`kinect`)."""
+        from geoloss.navigation.localisers import PosePredictor
+
+        predictor = PosePredictor.from_checkpoint(self.checkpoint) if self.checkpoint else None
+        return localisers(list(self.names), predictor=predictor, network=self.network, mesh=self.mesh,
+                          kinect=kinect if kinect is not None else self.kinect(), maps=self.maps,
+                          sfm_dir=self.sfm_dir, sim=self.sim, fix_every=self.fix_every,
+                          headings=self.headings, retrieval_places=self.retrieval_places, seed=self.seed)
+
+
+def drive(chosen: dict[str, Any] | Fleet, kinect: Any, maps: dict[str, FloorMap] | None, pairs: list[tuple], *,
           camera_every: int = 2, localise_first: float = 20.0, seed: int = 0,
-          progress: bool = True) -> list:
+          progress: bool = True, workers: int | None = 1) -> list:
     """Every localiser on every start–goal pair (:func:`~geoloss.navigation.navigate.navigate`:
     planning on ``maps["plan"]``, moving on ``maps["robot"]``, the camera every
     ``camera_every`` control steps; a camera localiser turns on the spot for up to
     ``localise_first`` s until it is localised). Every localiser meets the same sensor noise on
-    a pair (the Kinect's frames numbered from the pair's, :meth:`~geoloss.navigation.simulate.Kinect.start_at`):
-    the comparison is paired, and a drive does not depend on the drives before it. Returns the episodes."""
+    a pair (the Kinect's frames numbered from the pair's, :meth:`~geoloss.navigation.simulate.Kinect.start_at`)
+    and starts each drive afresh (``reset``): the comparison is paired, and a drive does not
+    depend on the drives before it. So the drives can be split: ``chosen`` a :class:`Fleet`
+    (``kinect`` and ``maps`` then None: the fleet's), the pairs go in contiguous blocks to ``workers``
+    processes (:func:`geoloss.parallel.side_by_side`; None: one per core), each building its own
+    localisers, with the same episodes as in one process. Returns the episodes, localiser by
+    localiser, each in the pairs' order."""
     from tqdm.auto import tqdm
 
+    from geoloss.parallel import default_workers, side_by_side
+
+    if isinstance(chosen, Fleet):
+        if kinect is not None or maps is not None:
+            raise ValueError("a Fleet drives with its own Kinect and maps: pass kinect=None, maps=None")
+        workers = default_workers() if workers is None else max(1, int(workers))
+        blocks = np.array_split(np.arange(len(pairs)), min(workers, max(1, len(pairs))))
+        if len(blocks) > 1:
+            chosen.prepare()  # the slow shared parts once, here, on every core: the workers read them
+        steps = [partial(_drive_block, chosen, [pairs[k] for k in block], int(block[0]) if len(block) else 0,
+                         camera_every, localise_first, seed) for block in blocks]
+        if progress:
+            print(f"closed loop: {len(pairs) * len(chosen.names)} drives on {len(steps)} process(es)", flush=True)
+        done = side_by_side(*steps, workers=workers, what="closed-loop drives")
+        n = len(chosen.names)
+        # each block returns its drives localiser by localiser: interleave them back
+        return [e for i in range(n) for block in done for e in block[i * len(block) // n:(i + 1) * len(block) // n]]
+    episodes = []
+    bar = tqdm(total=len(pairs) * len(chosen), desc="closed loop", unit="drive", disable=not progress)
+    for localiser in chosen.values():
+        episodes += _drive_pairs(localiser, kinect, maps, pairs, 0, camera_every, localise_first, seed,
+                                 bar.update)
+    bar.close()
+    return episodes
+
+
+def _drive_pairs(localiser: Any, kinect: Any, maps: dict[str, FloorMap], pairs: list[tuple], first: int,
+                 camera_every: int, localise_first: float, seed: int, done: Any = None) -> list:
+    """One localiser on ``pairs``, numbered from ``first`` (the pair's frame block and seed)."""
     from geoloss.navigation.navigate import navigate
     from geoloss.navigation.simulate import DRIVE_FRAMES
 
     episodes = []
-    bar = tqdm(total=len(pairs) * len(chosen), desc="closed loop", unit="drive", disable=not progress)
-    for localiser in chosen.values():
-        for k, (start, goal) in enumerate(pairs):
-            kinect.start_at(k * DRIVE_FRAMES)
-            episodes.append(navigate(localiser, kinect, maps["robot"], maps["plan"], start, goal,
-                                     camera_every=camera_every, localise_first=localise_first, seed=seed + k))
-            bar.update()
-    bar.close()
+    for k, (start, goal) in enumerate(pairs, start=first):
+        kinect.start_at(k * DRIVE_FRAMES)
+        episodes.append(navigate(localiser, kinect, maps["robot"], maps["plan"], start, goal,
+                                 camera_every=camera_every, localise_first=localise_first, seed=seed + k))
+        if done is not None:
+            done()
+    return episodes
+
+
+def _drive_block(fleet: Fleet, pairs: list[tuple], first: int, camera_every: int, localise_first: float,
+                 seed: int) -> list:
+    """A worker's share of :func:`drive`: the fleet built here, every localiser on ``pairs``."""
+    kinect = fleet.kinect()
+    episodes = []
+    for localiser in fleet.build(kinect).values():
+        episodes += _drive_pairs(localiser, kinect, fleet.maps, pairs, first, camera_every, localise_first, seed)
     return episodes
 
 

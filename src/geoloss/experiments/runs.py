@@ -45,7 +45,7 @@ from geoloss.errors import WorkersDied, require_main_guard
 __all__ = ["DaskExecutor", "Executor", "LocalProcesses", "executor", "prepare_features", "run",
            "mc_samples", "read_table", "run_grid", "run_key", "task_key"]
 
-_RUNS_VERSION = 6  # 6: the shared head 32 × 1024 (its sizes are no config field); 5: errors.csv holds the estimate
+_RUNS_VERSION = 7  # 7: features channels-last (rounding-level changes); 6: the shared head 32 × 1024 (its sizes are no config field); 5: errors.csv holds the estimate
 #: retries of a Dask task whose run raised (a dead worker's task is rescheduled regardless)
 DASK_RETRIES = 1
 #: MC-dropout passes of a Bayesian PoseNet run's evaluation (Kendall & Cipolla 2016 use 40)

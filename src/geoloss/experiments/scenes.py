@@ -13,6 +13,7 @@ import json
 import time
 import warnings
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from geoloss import photogrammetry
 from geoloss.cache import cached_dir
 from geoloss.datasets import table_from_poses
 from geoloss.geometry import look_at, yaw_pitch_quat
+from geoloss.parallel import side_by_side
 from geoloss.photogrammetry import sift_keypoints
 from geoloss.profiles import get_profile
 from geoloss.scenes import build_scene
@@ -205,12 +207,13 @@ def sfm_check(frames: int = 150, width: int = 480, seed: int = 0, scenes: tuple[
     at ``width`` pixels wide: one row per scene with registered images, models, 3D points,
     keypoints, verified pairs, reprojection error and the seconds it took (when computed).
 
-    Cached: a second call with the same arguments reads the stored result.
+    Cached: a second call with the same arguments reads the stored result. The scenes' SfM runs
+    go side by side (:func:`geoloss.parallel.side_by_side`: deterministic SfM runs SIFT and the
+    mapper on one thread), each rendering on ``workers`` processes.
     """
-    rows = []
-    for name in scenes:
-        folder = _sfm_dir(name, frames, width, seed, workers)
-        rows.append(json.loads((folder / "sfm_check.json").read_text()))
+    folders = side_by_side(*(partial(_sfm_dir, name, frames, width, seed, workers) for name in scenes),
+                           what="the scenes' SfM check")
+    rows = [json.loads((folder / "sfm_check.json").read_text()) for folder in folders]
     table = pd.DataFrame(rows).set_index("scene")
     cols = ["frames", "width", "n_registered", "registered_fraction", "n_models", "n_points3D",
             "n_keypoints", "n_matched_pairs", "mean_reprojection_error", "render_s", "sfm_s"]

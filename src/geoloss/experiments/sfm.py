@@ -14,6 +14,7 @@ import shutil
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from geoloss.errors import SfmError
 from geoloss.experiments import regression
 from geoloss.experiments.stats import aggregate
 from geoloss.geometry import Sim3
+from geoloss.parallel import side_by_side
 from geoloss.photogrammetry import (
     CONFS,
     MATCHERS,
@@ -377,17 +379,23 @@ BUILDING_ROWS = {"1a": ("WW, lobby", "lobby"), "1b": ("WW, hallway", "hallway"),
 
 def building_experiments(frames: int = 15, camera_scale: float = 1 / 6, stride: int = 15,
                          options: SfmOptions = CONFS["thesis"], seed: int = 0,
-                         progress: bool = False) -> dict[str, tuple[str, Experiment]]:
+                         progress: bool = False, workers: int | None = None) -> dict[str, tuple[str, Experiment]]:
     """Experiment 0.2: the synthetic West Wing surveyed region by region (rows 1a-1c: one
     hand-held sequence of ``frames`` frames per region) and as a whole (row 0: the three
-    sequences in one SfM run). Returns ``{row id: (label, Experiment)}``."""
+    sequences in one SfM run). The four SfM runs go side by side on ``workers`` processes
+    (:func:`geoloss.parallel.side_by_side`: deterministic SfM runs SIFT and the mapper on one
+    thread). Returns ``{row id: (label, Experiment)}``."""
     caps = {rid: render_capture("westwing", 1, frames, "handheld", camera_scale, seed, region=region,
                          stride=stride, progress=progress)
             for rid, (_, region) in BUILDING_ROWS.items()}
-    out = {"0": ("WW, full", run_experiment(merge_captures(list(caps.values())), options,
-                                            name="westwing-full", progress=progress))}
-    for rid, (label, region) in BUILDING_ROWS.items():
-        out[rid] = (label, run_experiment(caps[rid], options, name=f"westwing-{region}", progress=progress))
+    # the full survey first: it is the longest run, so the regions fill the other process
+    steps = [partial(run_experiment, merge_captures(list(caps.values())), options, name="westwing-full", progress=progress)]
+    steps += [partial(run_experiment, caps[rid], options, name=f"westwing-{region}", progress=progress)
+              for rid, (_, region) in BUILDING_ROWS.items()]
+    results = side_by_side(*steps, workers=workers, what="SfM of the building")
+    out = {"0": ("WW, full", results[0])}
+    for (rid, (label, _)), exp in zip(BUILDING_ROWS.items(), results[1:], strict=True):
+        out[rid] = (label, exp)
     return out
 
 

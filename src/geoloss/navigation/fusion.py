@@ -224,6 +224,10 @@ class RefinedFixes:
         self.headings = _every(headings)
         self.from_belief = bool(from_belief)
 
+    def reset(self) -> None:
+        """A new drive: its first frame is refined (the count of ``every`` starts again)."""
+        self._frames = 0
+
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
         from geoloss.geometry import yaw
         from geoloss.navigation.simulate import floor_pose_to_camera
@@ -262,6 +266,10 @@ class StructureFixes:
 
             model, params = camera.colmap_params()
             self.camera = pycolmap.Camera(model=model, width=camera.width, height=camera.height, params=params)
+
+    def reset(self) -> None:
+        """A new drive: its first frame is localised (the count of ``every`` starts again)."""
+        self._frames = 0
 
     def __call__(self, frame: Any, belief: np.ndarray | None) -> np.ndarray | None:
         from geoloss.geometry import yaw
@@ -310,6 +318,10 @@ class CameraParticleFilter:
         self.options = {"sigma_p": sigma_p, "sigma_h": sigma_h, **filter_options}
 
     def reset(self, start: np.ndarray) -> None:  # the true start is not the camera's to know
+        # the fixes' count starts again too: a drive must not depend on the drives before it
+        # (the frames of the last one would set which of this one's frames are refined)
+        if hasattr(self.fixes, "reset"):
+            self.fixes.reset()
         self._bank: list[list[Any]] = [[VisualFixFilter(seed=self.seed, **self.options), 0.0]]  # [filter, score]
         self._started = 0
         self.last: np.ndarray | None = None
