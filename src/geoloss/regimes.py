@@ -180,12 +180,7 @@ def train_heads(config: RunConfig, table: pd.DataFrame, out_dir: str | Path, *,
         # memory layout, so the same numbers; about 15 % of a step)
         n = len(data)
         empty = torch.empty(n, 0)
-        final = data.features[2].float()
-        if final.dim() == 4:
-            # a spatial map channels-last: a batch gathered from it and the head's 1×1 conv over
-            # it took 12 against 34 ms a step on one core (75 × 1280 × 7 × 7)
-            final = final.contiguous(memory_format=torch.channels_last)
-        data = replace(data, features=(empty, empty, final))
+        data = replace(data, features=(empty, empty, data.features[2].float()))
     return train(HeadModel(model, final_only=final_only), data, config,
                  out_dir, resume=resume, progress=progress, final_regressor_only=final_only)
 
