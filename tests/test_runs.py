@@ -80,7 +80,14 @@ def test_a_grid_on_a_dask_cluster_survives_a_killed_worker(tmp_path, monkeypatch
         torch.set_num_threads(threads)
 
     monkeypatch.setenv("GEOLOSS_CACHE", str(tmp_path / "dask"))
-    runs.prepare_features(base)  # as run_grid does: the workers then only train
+    # as run_grid does: the workers then only train. On one thread, as the serial grid extracted
+    # its features: a convolution's float sums depend on the thread count (rounding-level), and
+    # the claim here is about rescheduling, not about threads
+    torch.set_num_threads(1)
+    try:
+        runs.prepare_features(base)
+    finally:
+        torch.set_num_threads(threads)
     killed = []
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None, silence_logs=50) as cluster, \

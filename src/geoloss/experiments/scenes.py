@@ -209,10 +209,11 @@ def sfm_check(frames: int = 150, width: int = 480, seed: int = 0, scenes: tuple[
 
     Cached: a second call with the same arguments reads the stored result. The scenes' SfM runs
     go side by side (:func:`geoloss.parallel.side_by_side`: deterministic SfM runs SIFT and the
-    mapper on one thread), each rendering on ``workers`` processes.
+    mapper on one thread), each rendering on ``workers`` processes (default: one per core; 1:
+    everything in this process).
     """
     folders = side_by_side(*(partial(_sfm_dir, name, frames, width, seed, workers) for name in scenes),
-                           what="the scenes' SfM check")
+                           workers=workers, what="the scenes' SfM check")
     rows = [json.loads((folder / "sfm_check.json").read_text()) for folder in folders]
     table = pd.DataFrame(rows).set_index("scene")
     cols = ["frames", "width", "n_registered", "registered_fraction", "n_models", "n_points3D",
