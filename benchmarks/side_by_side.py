@@ -14,7 +14,10 @@ the same minutes:
 * ``structure``: the structure-based column (SIFT + PnP against a map triangulated at the
   labelled poses) of chapter 2.3's scenes but Chess (the suite's scenes at the profile's scale);
 * ``cost``: chapter 2.3's cost table of every method (each network measured once now, each
-  method before).
+  method before);
+* ``lite0``: the frozen backbone's spatial map of 256 random 224 × 224 images, batch 32, on one
+  core — what the heads regime's feature cache and every retrieval database compute
+  (channels-last since 9ba4844).
 
 Prints seconds per step and configuration, and the ratio.
 """
@@ -30,7 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
-STEPS = ("photos", "scenes", "structure", "cost")
+STEPS = ("photos", "scenes", "structure", "cost", "lite0")
 SCENES_23 = ("kingscollege", "uni_meeting", "uni_kitchen", "uni_conference", "uni_coffee")
 
 
@@ -77,6 +80,18 @@ def _child(step: str, profile: str, mode: str) -> None:
         found = benchmark.benchmark_datasets(list(SCENES_23), profile, {}, real=False)
         if mode != "prepare":
             benchmark.structure_benchmark(found, max_queries=20, progress=False)
+    elif step == "lite0":
+        import torch
+
+        from geoloss.models.efficientnet import EfficientNetLite0
+
+        if mode != "prepare":
+            torch.set_num_threads(1)
+            net = EfficientNetLite0(pretrained=True, num_classes=None).eval()
+            x = torch.randn(32, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+            with torch.inference_mode():
+                for _ in range(8):
+                    net.taps(x, pool=False)
     elif step == "cost":
         import pandas as pd
 
