@@ -95,6 +95,27 @@ def test_render_is_deterministic_across_builds_and_workers():
     assert not np.array_equal(s1.vertices, other.vertices) or not np.array_equal(s1.atlas.texels, other.atlas.texels)
 
 
+@pytest.mark.slow
+def test_sequences_on_one_pool_render_what_a_pool_per_sequence_renders():
+    """render_sequences (a capture's sequences on one pool, each with its own seed) gives the
+    bytes of one render_frames per sequence: the seed changes only the sensor noise, which
+    Renderer.reseeded regenerates. Fails if a reseeded renderer kept the first seed's noise."""
+    from geoloss.scenes.render import render_sequences
+
+    cam = camera_for("uwa_lab_rich", "smoke")
+    plan = plan_sequences("uwa_lab_rich", "smoke", seed=3)
+    jobs = [plan[0]["trajectory"].jobs()[:3], plan[1]["trajectory"].jobs()[:2]]
+    scene = build_scene("uwa_lab_rich", 3)
+    per_sequence = [f.rgb.tobytes() for seed, js in zip((5, 9), jobs, strict=True)
+                    for f in render_frames(scene, cam, js, seed=seed, workers=1)]
+    for workers in (1, 2):
+        one_pool = [f.rgb.tobytes() for f in render_sequences(
+            scene, cam, [(5, jobs[0], None), (9, jobs[1], None)], workers=workers, chunksize=1)]
+        assert one_pool == per_sequence
+    # the seeds matter (else the test above could not fail): the second sequence under seed 5
+    assert [f.rgb.tobytes() for f in render_frames(scene, cam, jobs[1], seed=5, workers=1)] != per_sequence[3:]
+
+
 def test_plain_and_rich_share_layout():
     plain, rich = build_scene("uwa_lab_plain"), build_scene("uwa_lab_rich")
     # the rich room adds wall items; the furniture (obstacles) is where it was

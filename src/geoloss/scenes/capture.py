@@ -29,7 +29,7 @@ import numpy as np
 from geoloss.cache import cached_dir
 from geoloss.errors import DataError
 from geoloss.scenes.cameras import Camera, get_camera
-from geoloss.scenes.render import RenderOptions, render_frames
+from geoloss.scenes.render import RenderOptions, render_sequences
 from geoloss.scenes.suite import SCENES_VERSION, build_scene, look_targets_in, scene_spec
 from geoloss.scenes.trajectories import handheld, orbit, photos, survey
 from geoloss.scenes.writers import PngSink, write_video
@@ -90,19 +90,24 @@ def render_capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str
         sc = build_scene(scene, seed)
         camera = get_camera(spec.camera).scaled(camera_scale)
         reg = sc.regions[region] if region is not None else sc.camera_region
-        for k in range(n_sequences):
-            traj = _trajectory(kind, sc, spec, reg, frames, k, n_sequences, seed, stride, turns)
-            d = folder / f"seq-{k + 1:02d}"
+        trajectories = [_trajectory(kind, sc, spec, reg, frames, k, n_sequences, seed, stride, turns)
+                        for k in range(n_sequences)]
+        folders = [folder / f"seq-{k + 1:02d}" for k in range(n_sequences)]
+        for d in folders:
             d.mkdir()
-            it = render_frames(sc, camera, traj.jobs(), options=RenderOptions(shadows=shadows),
-                               seed=seed + k, workers=workers, sink=PngSink(str(d)))
-            if progress:
-                from tqdm.auto import tqdm
+        # every sequence on one pool of processes (a pool's start costs more than a short sequence)
+        it = render_sequences(sc, camera, [(seed + k, traj.jobs(), PngSink(str(d)))
+                                           for k, (traj, d) in enumerate(zip(trajectories, folders, strict=True))],
+                              options=RenderOptions(shadows=shadows), workers=workers)
+        if progress:
+            from tqdm.auto import tqdm
 
-                it = tqdm(it, total=len(traj), desc=f"render {scene} {region or ''} seq-{k + 1:02d}",
-                          unit="frame")
+            it = tqdm(it, total=sum(len(t) for t in trajectories),
+                      desc=f"render {scene} {region or ''} ({n_sequences} sequences)", unit="frame")
+        for traj, d in zip(trajectories, folders, strict=True):
             rows = [_POSE_HEADER]
-            for i, name in enumerate(it):
+            for i in range(len(traj)):
+                name = next(it)
                 rows.append(",".join([name] + [f"{v:.9g}" for v in (*traj.p[i], *traj.q[i])]))
             (d / "poses.csv").write_text("\n".join(rows) + "\n")
             if video:
@@ -110,6 +115,8 @@ def render_capture(scene: str, n_sequences: int = 1, frames: int = 40, kind: str
 
                 files = sorted(d.glob("frame-*.png"))
                 write_video(d / "video.mp4", (np.asarray(Image.open(f)) for f in files), fps=10.0)
+        for _ in it:  # the generator's end: its pool of processes shuts down here
+            raise RuntimeError("the renderer returned more frames than the capture has poses")
         meta = {"schema": CAPTURE_SCHEMA, "scene": scene, "kind": kind, "region": region,
                 "camera": asdict(camera), "colmap": list(camera.colmap_params())}
         (folder / "camera.json").write_text(json.dumps(meta, indent=1))

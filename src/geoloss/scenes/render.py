@@ -40,9 +40,10 @@ on first use) and with its texture packed (a third of the scene's own pickle).
 
 from __future__ import annotations
 
+import copy
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -55,7 +56,7 @@ from geoloss.scenes.cameras import Camera
 from geoloss.scenes.mesh import Scene
 from geoloss.scenes.textures import TILE_SIZE, TextureAtlas
 
-__all__ = ["Frame", "RenderOptions", "Renderer", "render_frames"]
+__all__ = ["Frame", "RenderOptions", "Renderer", "render_frames", "render_sequences"]
 
 
 @dataclass(frozen=True)
@@ -184,9 +185,17 @@ class Renderer:
         self._pix = (xx.reshape(-1), yy.reshape(-1))
         self._pcx = ((xx - camera.cx) / camera.fx).astype(np.float32).reshape(-1)
         self._pcy = ((yy - camera.cy) / camera.fy).astype(np.float32).reshape(-1)
-        noise_rng = np.random.default_rng([self.seed, 7_919])
-        bank = noise_rng.standard_normal((h + 32, w + 32, 3), dtype=np.float32) * camera.noise_std
-        self._noise_bank = np.rint(bank).astype(np.int16)
+        self._noise_bank = _noise_bank(camera, self.seed)
+
+    def reseeded(self, seed: int) -> Renderer:
+        """This renderer with another ``seed`` (the one thing a seed changes: the sensor noise),
+        sharing the geometry, the texture and the ray-casting scene: the frames of
+        ``Renderer(scene, camera, options, seed=seed)`` without building it again."""
+        _ = self._rc  # built once, shared by the copies
+        other = copy.copy(self)
+        other.seed = int(seed)
+        other._noise_bank = _noise_bank(self.camera, other.seed)
+        return other
 
     @property
     def _rc(self):
@@ -778,6 +787,13 @@ class Renderer:
         return Frame(index=int(index), rgb=out, depth=depth, p=p, q=q)
 
 
+def _noise_bank(camera: Camera, seed: int) -> np.ndarray:
+    """The sensor's noise tiles (int16 grey levels, the frame's size + 32 a side) of a seed."""
+    noise_rng = np.random.default_rng([int(seed), 7_919])
+    bank = noise_rng.standard_normal((camera.height + 32, camera.width + 32, 3), dtype=np.float32) * camera.noise_std
+    return np.rint(bank).astype(np.int16)
+
+
 def _rebuild_renderer(scene, camera, options, seed, threads, texture) -> Renderer:
     return Renderer(scene, camera, options, seed=seed, threads=threads, _texture=texture)
 
@@ -811,6 +827,16 @@ def _init_worker(renderer: Renderer, sink: Callable[[Frame], object] | None) -> 
     _keep_heap()
     _WORKER["renderer"] = renderer
     _WORKER["sink"] = sink
+
+
+def _work_seeded(job: tuple) -> object:
+    """One frame of :func:`render_sequences`: the job names its sequence's seed and sink."""
+    seed, sink, index, p, q, p_open, q_open = job
+    renderers = _WORKER.setdefault("by_seed", {})
+    if seed not in renderers:
+        renderers[seed] = _WORKER["renderer"].reseeded(seed)
+    frame = renderers[seed].render(p, q, index, p_open, q_open)
+    return frame if sink is None else sink(frame)
 
 
 def _work(job: tuple) -> object:
@@ -847,5 +873,42 @@ def render_frames(scene: Scene, camera: Camera, poses: Iterable[tuple], *,
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(template, sink)) as pool:
             yield from pool.map(_work, jobs, chunksize=chunksize)
+    except BrokenProcessPool:
+        raise WorkersDied(what) from None
+
+
+def render_sequences(scene: Scene, camera: Camera,
+                     sequences: Sequence[tuple[int, Iterable[tuple], Callable[[Frame], object] | None]], *,
+                     options: RenderOptions | None = None, workers: int | None = None,
+                     chunksize: int = 4) -> Iterator:
+    """Render several sequences of one scene through one camera, each ``(seed, poses, sink)`` as
+    :func:`render_frames` would render it (its own renderer seed, poses and sink), on ONE pool
+    of processes: yields each sequence's results in order, one sequence after the other.
+
+    Why: a pool's start is a fresh interpreter per process that imports numpy and open3d and
+    receives the scene (about a second a process on this project's 2-core machine), which is
+    longer than rendering a short sequence; a capture of ten sequences started ten pools.
+    Output equals one :func:`render_frames` call per sequence, whatever ``workers``.
+    """
+    options = options or RenderOptions()
+    jobs = [(int(seed), sink, *pose) for seed, poses, sink in sequences for pose in poses]
+    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
+    if workers <= 1 or len(jobs) <= 1:
+        template = Renderer(scene, camera, options, seed=jobs[0][0] if jobs else 0)
+        renderers: dict[int, Renderer] = {}
+        for seed, sink, index, p, q, p_open, q_open in jobs:
+            if seed not in renderers:
+                renderers[seed] = template.reseeded(seed)
+            frame = renderers[seed].render(p, q, index, p_open, q_open)
+            yield frame if sink is None else sink(frame)
+        return
+    what = f"rendering {scene.name} on {workers} processes"
+    require_main_guard(what)
+    ctx = mp.get_context("spawn")  # open3d's thread pools do not survive fork
+    template = Renderer(scene, camera, options, seed=jobs[0][0], threads=1)  # pickled without open3d
+    try:
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(template, None)) as pool:
+            yield from pool.map(_work_seeded, jobs, chunksize=chunksize)
     except BrokenProcessPool:
         raise WorkersDied(what) from None
