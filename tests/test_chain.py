@@ -85,6 +85,26 @@ def test_drives_split_over_two_processes_give_the_episodes_of_one(lab):
         chain.drive(fleet, fleet.kinect(), None, pairs, progress=False)
 
 
+def test_a_localiser_driving_every_second_pair_drives_those_pairs_as_with_every_pair(lab):
+    """``every`` (chapter 3.3 at book: the localisers the goal is not judged by drive every
+    second pair) keeps each drive what it is with every pair — the same pair, frame block and
+    seed — split over two processes too; only the episodes' count changes."""
+    truth, _, _ = lab
+    maps = chain.robot_maps(truth, truth)
+    fleet = chain.Fleet(("ground truth", "AMCL (reconstructed map)"), "uwa_lab_rich", maps=maps)
+    pairs = chain.tasks(maps, 4, seed=2)
+    full = chain.drive(fleet, None, None, pairs, progress=False, workers=1)
+    every = {"AMCL (reconstructed map)": 2}
+    for workers in (1, 2):
+        some = chain.drive(fleet, None, None, pairs, progress=False, workers=workers, every=every)
+        assert [e.localiser for e in some] == ["ground truth"] * 4 + ["AMCL (reconstructed map)"] * 2
+        expected = full[:4] + [full[4], full[6]]  # AMCL on pairs 0 and 2
+        for a, b in zip(expected, some, strict=True):
+            np.testing.assert_array_equal(a.start, b.start)
+            np.testing.assert_array_equal(a.estimate, b.estimate)
+    assert [e.localiser for e in chain.first_drives(some)] == ["ground truth", "AMCL (reconstructed map)"]
+
+
 def test_the_rendered_retrieval_database_is_cached_by_what_it_is_made_of(lab, tmp_path, monkeypatch):
     """Chapter 3.3's drives split over processes each build their localisers; the retrieval
     database (1440 renders at book) is made once, before the split, and read back."""

@@ -62,12 +62,12 @@ notebooks:
     frame_scale: 0.25
     iterations: 400
     n_crops: 3           # chapter 2.1's Chess networks
-    max_queries: 100
+    max_queries: 60      # the book's hour: 60 test frames refined (paper: every one)
     scan_stations: 6
     scan_face_px: 160
     scan_photo_px: 480
     mesh_depth: 8
-    sweep_queries: 30
+    sweep_queries: 20    # the book's hour
     sweep_candidates: [8, 16, 32, 64]
     sweep_widths: [160, 320]
     sweep_sample_rounds: 6
@@ -84,16 +84,18 @@ notebooks:
     network_variants: ["photoreal (the true scene)", "Poisson mesh, scan colours"]
     seeds: [0, 1, 2]
     iterations: 400
-    max_queries: 50
+    max_queries: 30      # the book's hour: its SIFT + PnP column on 30 test frames a set
   0.2-building-photogrammetry: {frames: 40, camera_scale: 0.25, stride: 10}
   0.3-room-photogrammetry-plain: {frames: 120, camera_scale: 0.25}
-  # 1.1's SfM timing study at 25 and 50 frames, every matcher (the book's hour; paper: 100 to 1000)
-  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50], timing_scale: 0.25, timing_exhaustive_max: 50, building_frames: 40, building_stride: 10, photo_frames: 120}
-  scenes: {sfm_frames: 150, sfm_size: 480}
+  # 1.1's SfM timing study at 25 and 50 frames, exhaustive matching at 25 only (the book's hour; paper: 100 to 1000)
+  1.1-room-photogrammetry-rich: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, seeds: [0, 1, 2], iterations: 300, timing_frames: [25, 50], timing_scale: 0.25, timing_exhaustive_max: 25, building_frames: 40, building_stride: 10, photo_frames: 120}
+  scenes: {sfm_frames: 100, sfm_size: 480}   # the book's hour: 100 frames a survey (exhaustive pairs 4950, not 11 175)
   # navigation (issue 12): the three chapters ≤ 15 min together; the network in the regime of 2.x
   # the hallway's camera localiser (issue 23): a 12-station scan along the hallway, its depth-9 mesh, 120 places
   0.4-amcl-baseline: {fps: 3.0, camera_scale: 0.5, max_particles: 5000, iterations: 400, scan_stations: 12, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 9, retrieval_places: 120}
   3.1-simple-paths: {fps: 10.0, camera_scale: 0.5, iterations: 400}
   3.2-compound-paths: {fps: 5.0, camera_scale: 0.5, n_tasks: 10, iterations: 400}
-  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 400, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20}
-  your-own-room: {n_sequences: 5, frames: 30, camera_scale: 0.25, iterations: 400}
+  # the book's hour: the localisers the goal is not judged by (the network's, SIFT + PnP) drive every 2nd of the 20 pairs
+  3.3-video-to-robot: {n_sequences: 10, frames: 12, camera_scale: 0.25, stride: 10, test_sequences: 3, scan_stations: 6, scan_face_px: 160, scan_photo_px: 480, mesh_depth: 8, iterations: 400, robot_views: 500, retrieval_places: 120, localise_first: 30.0, n_tasks: 20, others_every: 2}
+  # the book's hour: four rendered walks of 20 frames (the recipe, not a thesis table; paper: 15 × 220)
+  your-own-room: {n_sequences: 4, frames: 20, camera_scale: 0.25, iterations: 400}

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import io
 import shutil
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -31,7 +32,7 @@ import pandas as pd
 from geoloss.navigation.floormap import FloorMap
 from geoloss.verdicts import Verdict
 
-__all__ = ["LOCALISERS", "SCANNED_LOCALISER", "Fleet", "RenderedRetrieval", "chain_verdicts", "drive", "goal_sentence",
+__all__ = ["LOCALISERS", "SCANNED_LOCALISER", "Fleet", "RenderedRetrieval", "chain_verdicts", "drive", "first_drives", "goal_sentence",
            "localisers", "map_table", "reconstructed_map", "robot_maps", "scanned_localiser", "tasks",
            "with_robot_views"]
 
@@ -335,7 +336,7 @@ class Fleet:
 
 def drive(chosen: dict[str, Any] | Fleet, kinect: Any, maps: dict[str, FloorMap] | None, pairs: list[tuple], *,
           camera_every: int = 2, localise_first: float = 20.0, seed: int = 0,
-          progress: bool = True, workers: int | None = 1) -> list:
+          progress: bool = True, workers: int | None = 1, every: Mapping[str, int] | None = None) -> list:
     """Every localiser on every start–goal pair (:func:`~geoloss.navigation.navigate.navigate`:
     planning on ``maps["plan"]``, moving on ``maps["robot"]``, the camera every
     ``camera_every`` control steps; a camera localiser turns on the spot for up to
@@ -345,8 +346,10 @@ def drive(chosen: dict[str, Any] | Fleet, kinect: Any, maps: dict[str, FloorMap]
     depend on the drives before it. So the drives can be split: ``chosen`` a :class:`Fleet`
     (``kinect`` and ``maps`` then None: the fleet's), the pairs go in contiguous blocks to ``workers``
     processes (:func:`geoloss.parallel.side_by_side`; None: one per core), each building its own
-    localisers, with the same episodes as in one process. Returns the episodes, localiser by
-    localiser, each in the pairs' order."""
+    localisers, with the same episodes as in one process. ``every``: localiser name → k, that
+    localiser drives only pairs 0, k, 2k, … (the same drives as with every pair, fewer of them;
+    spread over the blocks alike). Returns the episodes, localiser by localiser, each in the
+    pairs' order."""
     from tqdm.auto import tqdm
 
     from geoloss.parallel import default_workers, side_by_side
@@ -358,31 +361,48 @@ def drive(chosen: dict[str, Any] | Fleet, kinect: Any, maps: dict[str, FloorMap]
         blocks = np.array_split(np.arange(len(pairs)), min(workers, max(1, len(pairs))))
         if len(blocks) > 1:
             chosen.prepare()  # the slow shared parts once, here, on every core: the workers read them
-        steps = [partial(_drive_block, chosen, [pairs[k] for k in block], int(block[0]) if len(block) else 0,
-                         camera_every, localise_first, seed) for block in blocks]
+        steps = [partial(_drive_block, chosen, pairs, [int(k) for k in block], camera_every, localise_first,
+                         seed, every) for block in blocks]
         if progress:
-            print(f"closed loop: {len(pairs) * len(chosen.names)} drives on {len(steps)} process(es)", flush=True)
+            total = sum(len(_driven(name, range(len(pairs)), every)) for name in chosen.names)
+            print(f"closed loop: {total} drives on {len(steps)} process(es)", flush=True)
         done = side_by_side(*steps, workers=workers, what="closed-loop drives")
-        n = len(chosen.names)
-        # each block returns its drives localiser by localiser: interleave them back
-        return [e for i in range(n) for block in done for e in block[i * len(block) // n:(i + 1) * len(block) // n]]
+        # each block returns its drives localiser by localiser: join them back, block after block
+        return [e for i in range(len(chosen.names)) for block in done for e in block[i]]
     episodes = []
-    bar = tqdm(total=len(pairs) * len(chosen), desc="closed loop", unit="drive", disable=not progress)
-    for localiser in chosen.values():
-        episodes += _drive_pairs(localiser, kinect, maps, pairs, 0, camera_every, localise_first, seed,
-                                 bar.update)
+    every_pair = range(len(pairs))
+    bar = tqdm(total=sum(len(_driven(name, every_pair, every)) for name in chosen), desc="closed loop",
+               unit="drive", disable=not progress)
+    for name, localiser in chosen.items():
+        episodes += _drive_pairs(localiser, kinect, maps, pairs, _driven(name, every_pair, every), camera_every,
+                                 localise_first, seed, bar.update)
     bar.close()
     return episodes
 
 
-def _drive_pairs(localiser: Any, kinect: Any, maps: dict[str, FloorMap], pairs: list[tuple], first: int,
+def _driven(name: str, numbers: Iterable[int], every: Mapping[str, int] | None) -> list[int]:
+    """The pair numbers of ``numbers`` that localiser ``name`` drives (every k-th of all pairs)."""
+    k = max(1, int((every or {}).get(name, 1)))
+    return [int(i) for i in numbers if int(i) % k == 0]
+
+
+def first_drives(episodes: list) -> list:
+    """Each localiser's first drive, in the localisers' order (a figure's sample of the drives)."""
+    first: dict[str, Any] = {}
+    for e in episodes:
+        first.setdefault(e.localiser, e)
+    return list(first.values())
+
+
+def _drive_pairs(localiser: Any, kinect: Any, maps: dict[str, FloorMap], pairs: list[tuple], numbers: list[int],
                  camera_every: int, localise_first: float, seed: int, done: Any = None) -> list:
-    """One localiser on ``pairs``, numbered from ``first`` (the pair's frame block and seed)."""
+    """One localiser on the pairs ``numbers`` of ``pairs`` (a pair's number: its frame block and seed)."""
     from geoloss.navigation.navigate import navigate
     from geoloss.navigation.simulate import DRIVE_FRAMES
 
     episodes = []
-    for k, (start, goal) in enumerate(pairs, start=first):
+    for k in numbers:
+        start, goal = pairs[k]
         kinect.start_at(k * DRIVE_FRAMES)
         episodes.append(navigate(localiser, kinect, maps["robot"], maps["plan"], start, goal,
                                  camera_every=camera_every, localise_first=localise_first, seed=seed + k))
@@ -391,14 +411,13 @@ def _drive_pairs(localiser: Any, kinect: Any, maps: dict[str, FloorMap], pairs: 
     return episodes
 
 
-def _drive_block(fleet: Fleet, pairs: list[tuple], first: int, camera_every: int, localise_first: float,
-                 seed: int) -> list:
-    """A worker's share of :func:`drive`: the fleet built here, every localiser on ``pairs``."""
+def _drive_block(fleet: Fleet, pairs: list[tuple], numbers: list[int], camera_every: int, localise_first: float,
+                 seed: int, every: Mapping[str, int] | None = None) -> list[list]:
+    """A worker's share of :func:`drive`: the fleet built here, each localiser on its pairs of
+    ``numbers``; one list of episodes per localiser."""
     kinect = fleet.kinect()
-    episodes = []
-    for localiser in fleet.build(kinect).values():
-        episodes += _drive_pairs(localiser, kinect, fleet.maps, pairs, first, camera_every, localise_first, seed)
-    return episodes
+    return [_drive_pairs(localiser, kinect, fleet.maps, pairs, _driven(name, numbers, every), camera_every,
+                         localise_first, seed) for name, localiser in fleet.build(kinect).items()]
 
 
 def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera_localisers: list[str],
@@ -413,10 +432,11 @@ def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera
     ``min_episodes`` episodes a localiser."""
     n = int(summary["episodes"].min()) if len(summary) else 0
     truth = float(summary.success_rate.get("ground truth", np.nan))
+    n_truth = int(summary["episodes"].get("ground truth", n))
     few = n < min_episodes
     map_text = (f"The floor map made from the reconstruction shares {100 * map_iou:.0f} % of its free space with the "
                 f"true map (IoU), and with perfect localisation the robot planning on it reaches "
-                f"{100 * truth:.0f} % of {n} goals.")
+                f"{100 * truth:.0f} % of {n_truth} goals.")
     if few or not np.isfinite(truth):
         floor = Verdict.of("floor-map", "inconclusive", map_text, why=f"{n} episode(s), fewer than {min_episodes}")
     elif map_iou >= 0.7 and truth >= 0.8:
@@ -434,7 +454,7 @@ def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera
     net, top = best(networks), best(cams)
     row = summary.loc[net]
     text = (f"From about {video_s:.0f} s of hand-held video and a laser scan, the best localiser that uses the network, "
-            f"{net}, reaches {100 * row.success_rate:.0f} % of {n} goals (SPL {row.spl:.2f}) against "
+            f"{net}, reaches {100 * row.success_rate:.0f} % of {int(row.episodes)} goals (SPL {row.spl:.2f}) against "
             f"{100 * truth:.0f} % with perfect localisation; "
             + "; ".join(f"{c}: {100 * summary.success_rate[c]:.0f} %, SPL {summary.spl[c]:.2f}" for c in cams) + ".")
     if top != net:
