@@ -420,6 +420,31 @@ def test_localizer_on_a_model_image_and_a_failure(sfm):
     assert res["failed"][2] and math.isinf(res["position_error_m"][2]) and math.isinf(res["rotation_error_deg"][2])
 
 
+def _build_localizer(sfm_dir: str) -> None:
+    pg.StructureLocalizer(sfm_dir)
+
+
+def test_localizers_of_one_model_in_two_processes_open_its_database_one_at_a_time(sfm):
+    """Chapter 3.3's drives build a SIFT + PnP localiser from one SfM run in two processes at
+    once; COLMAP's database open takes SQLite's write lock, so the second failed ("database is
+    locked"). While the database's lock is held here, another process building a localiser
+    waits, and builds it once the lock is released (without the lock it would not wait)."""
+    import fcntl
+    import multiprocessing as mp
+    import time
+
+    from geoloss.photogrammetry.localize import database_lock
+
+    with open(database_lock(sfm["dir"] / "database.db"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        child = mp.get_context("spawn").Process(target=_build_localizer, args=(str(sfm["dir"]),))
+        child.start()
+        time.sleep(8.0)  # the child's start (imports) and its wait at the lock
+        assert child.is_alive() and child.exitcode is None
+    child.join(120)
+    assert child.exitcode == 0
+
+
 def test_a_map_at_known_poses_keeps_them_and_localises_the_held_out_frames(rendered, tmp_path):
     # every other frame of the orbit builds the map at its true pose; the others are queries.
     # The tolerances (5 cm, 1°) are ten times the worst label error of a full SfM of this

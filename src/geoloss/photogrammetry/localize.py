@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
+import tempfile
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +22,32 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["StructureLocalizer"]
+
+
+def database_lock(path: str | Path) -> Path:
+    """The lock file of COLMAP database ``path`` (in the temporary folder: the SfM run's folder
+    is a cache entry, left as it was written)."""
+    digest = hashlib.sha1(str(Path(path).resolve()).encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / f"geoloss-colmap-db-{digest}.lock"
+
+
+@contextmanager
+def reading_database(path: str | Path) -> Iterator[Any]:
+    """COLMAP's database at ``path``, open for reading by one process at a time. Why: opening
+    takes SQLite's write lock (COLMAP creates the tables a database lacks), so a second process
+    opening the same database at that moment fails with "database is locked" — chapter 3.3's
+    drives on two processes, each building its SIFT + PnP localiser from one SfM run, met it."""
+    import fcntl
+
+    import pycolmap
+
+    with open(database_lock(path), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        db = pycolmap.Database.open(str(path))
+        try:
+            yield db
+        finally:
+            db.close()
 
 
 class StructureLocalizer:
@@ -44,8 +74,7 @@ class StructureLocalizer:
         self.sim = sim
         self.ratio, self.min_inliers, self.max_error_px = ratio, min_inliers, max_error_px
         self.camera = next(iter(self.rec.cameras.values()))
-        db = pycolmap.Database.open(str(self.sfm_dir / "database.db"))
-        try:
+        with reading_database(self.sfm_dir / "database.db") as db:
             by_image: dict[int, np.ndarray] = {}
             ids, desc = [], []
             for pid, point in self.rec.points3D.items():
@@ -60,8 +89,6 @@ class StructureLocalizer:
                     acc = d.copy() if acc is None else acc + d
                 ids.append(pid)
                 desc.append(acc)
-        finally:
-            db.close()
         D = np.array(desc, dtype=np.float32).reshape(-1, 128)
         self.point_desc = D / np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
         self.point_xyz = np.array([self.rec.points3D[i].xyz for i in ids], dtype=float).reshape(-1, 3)
