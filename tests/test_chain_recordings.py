@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from geoloss.errors import DataError
-from geoloss.experiments import chain
+from geoloss.experiments import realrobot
 from geoloss.geometry import Sim3
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,16 +37,16 @@ def test_a_room_mesh_is_moved_into_the_labels_frame_and_a_bad_file_is_one_line(t
     yaw = np.radians(30.0)
     R = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
     sim = Sim3(2.5, R, np.array([1.0, -0.5, 3.0]))
-    mesh = chain.read_room_mesh(tmp_path / "room.ply", sim)
+    mesh = realrobot.read_room_mesh(tmp_path / "room.ply", sim)
     np.testing.assert_allclose(mesh.vertices, sim.apply_points(vertices), atol=1e-5)
     assert mesh.triangles.shape == (12, 3) and mesh.colours.dtype == np.uint8
     np.testing.assert_array_equal(mesh.colours[0], [51, 102, 153])
     _box_ply(tmp_path / "grey.ply", coloured=False)
-    assert (chain.read_room_mesh(tmp_path / "grey.ply").colours == 128).all()
+    assert (realrobot.read_room_mesh(tmp_path / "grey.ply").colours == 128).all()
     (tmp_path / "notamesh.ply").write_text("hello\n")
     for bad, says in ((tmp_path / "notamesh.ply", "no triangles"), (tmp_path / "missing.ply", "no such mesh")):
         with pytest.raises(DataError) as err:
-            chain.read_room_mesh(bad)
+            realrobot.read_room_mesh(bad)
         assert str(bad) in str(err.value) and says in str(err.value) and "\n" not in str(err.value)
 
 
@@ -55,11 +55,11 @@ def test_bag_files_takes_ros1_bags_and_rosbag2_folders_and_names_a_folder_withou
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     (tmp_path / "notes").mkdir()  # a folder without metadata.yaml is no bag
-    assert chain.bag_files(tmp_path) == {"a": tmp_path / "a", "b": tmp_path / "b.bag"}
+    assert realrobot.bag_files(tmp_path) == {"a": tmp_path / "a", "b": tmp_path / "b.bag"}
     (tmp_path / "empty").mkdir()
     for folder, says in ((tmp_path / "empty", "no recording"), (tmp_path / "nowhere", "no such folder")):
         with pytest.raises(DataError) as err:
-            chain.bag_files(folder)
+            realrobot.bag_files(folder)
         assert str(folder) in str(err.value) and says in str(err.value)
 
 
@@ -69,16 +69,16 @@ def test_a_recordings_camera_is_the_kinect_at_its_image_size_or_the_users_intrin
 
     kinect = get_camera("kinect_turtlebot")
     four_three = SimpleNamespace(images=[np.zeros((120, 160, 3), np.uint8)], path=Path("drive.bag"))
-    robot = chain.recording_camera(four_three)
+    robot = realrobot.recording_camera(four_three)
     assert (robot.camera.width, robot.camera.height) == (160, 120) and robot.height == CAMERA_HEIGHT
     assert robot.camera.fx == pytest.approx(kinect.fx / 4)
     wide = SimpleNamespace(images=[np.zeros((90, 160, 3), np.uint8)], path=Path("drive.bag"))
     with pytest.raises(DataError, match="recording_intrinsics"):
-        chain.recording_camera(wide)
-    mine = chain.recording_camera(wide, [100.0, 101.0, 79.5, 44.5], height=0.3)
+        realrobot.recording_camera(wide)
+    mine = realrobot.recording_camera(wide, [100.0, 101.0, 79.5, 44.5], height=0.3)
     assert (mine.camera.fx, mine.camera.cy, mine.camera.height, mine.height) == (100.0, 44.5, 90, 0.3)
     with pytest.raises(ValueError, match=r"\[fx, fy, cx, cy\]"):
-        chain.recording_camera(wide, [100.0, 0.0, 79.5])
+        realrobot.recording_camera(wide, [100.0, 0.0, 79.5])
 
 
 def test_the_recordings_table_reads_each_trace_from_its_first_estimate():
@@ -87,7 +87,7 @@ def test_the_recordings_table_reads_each_trace_from_its_first_estimate():
     t = np.arange(5.0)
     camera = pd.DataFrame({"t": t, "accepted": [False, False, True, False, True], "spread_m": np.nan,
                            "error_m": [np.nan, np.nan, 0.2, 0.3, 0.1], "yaw_error_deg": [np.nan, np.nan, 4, 2, 3]})
-    table = chain.recordings_table({"drive": {"camera": camera, "no truth": camera.drop(columns=["error_m",
+    table = realrobot.recordings_table({"drive": {"camera": camera, "no truth": camera.drop(columns=["error_m",
                                                                                               "yaw_error_deg"])}})
     row = table.loc[("drive", "camera")]
     assert (row["frames"], row["accepted fixes"], row["first estimate s"]) == (5, 0.4, 2.0)
@@ -114,7 +114,7 @@ def test_chapter_3_3_runs_open_loop_on_a_folder_of_robot_bags(tmp_path):
                                   overrides={"recordings": str(folder)})
     assert rows[0]["status"] == "executed", rows[0].get("error")
     executed = nbformat.read(layout.chapters / "3.3-video-to-robot.ipynb", as_version=4)
-    cell = next(c for c in executed.cells if c.cell_type == "code" and "chain.recorded_traces" in c.source)
+    cell = next(c for c in executed.cells if c.cell_type == "code" and "realrobot.recorded_traces" in c.source)
     html = "".join(o.get("data", {}).get("text/html", "") for o in cell.outputs)
     for name in ("line", "AMCL (reconstructed map)", "network + odometry (particle filter)",
                  "retrieval + refinement + odometry (particle filter)", "median error m"):
@@ -150,7 +150,7 @@ def test_chapter_3_3_runs_the_chain_on_a_users_videos_mesh_and_bags(tmp_path):
 
     walks = myroom.input_videos(None, "uwa_lab_rich", 3, 15, 1 / 6, 15)  # the smoke "your own room" walks
     videos = [str(w) for w in walks]
-    yours = chain.user_capture(videos, matcher="exhaustive", mapper="global")  # the chapter's smoke options
+    yours = realrobot.user_capture(videos, matcher="exhaustive", mapper="global")  # the chapter's smoke options
     run = myroom.reconstruct(walks, matcher="exhaustive", mapper="global")
     model_to_true = align_to_ground_truth(load_model(run.sfm_dir), myroom._truth_by_frame(run))
     scanned = rf.scanned_model(2, 64, 160, 7)
@@ -163,9 +163,9 @@ def test_chapter_3_3_runs_the_chain_on_a_users_videos_mesh_and_bags(tmp_path):
     assert o3d.io.write_triangle_mesh(str(tmp_path / "room.ply"), mesh)
     # the floor of the mesh read into the labels' frame is the labels' floor, y = 0 (5 cm: the
     # Poisson surface and the export's RANSAC floor fit each carry a few centimetres)
-    read = chain.read_room_mesh(tmp_path / "room.ply", yours.sim)
+    read = realrobot.read_room_mesh(tmp_path / "room.ply", yours.sim)
     assert abs(np.percentile(read.vertices[:, 1], 2)) < 0.05
-    unmoved = chain.read_room_mesh(tmp_path / "room.ply")
+    unmoved = realrobot.read_room_mesh(tmp_path / "room.ply")
     assert abs(np.percentile(unmoved.vertices[:, 1], 2)) > 0.05  # the model's frame is not the labels'
     maps = nav.floor_maps("uwa_lab_rich", seed=0)
     bags = nav.record_drives("uwa_lab_rich", nav.drives({"e": nav.simple_paths(maps["robot"], fps=3.0)["e"]}),
