@@ -159,9 +159,9 @@ def test_robot_views_are_added_as_one_training_sequence_at_the_robots_height(lab
     assert chain.with_robot_views(labelled, mesh, mapped, camera, 0, scan_key={}) == labelled
 
 
-def _summary(rates: dict[str, float], n: int = 20) -> pd.DataFrame:
-    return pd.DataFrame([{"localiser": k, "episodes": n, "success_rate": v, "spl": 0.9 * v} for k, v in rates.items()]
-                        ).set_index("localiser")
+def _summary(rates: dict[str, float], n: int = 20, d: float = 0.05, theta: float = 1.0) -> pd.DataFrame:
+    return pd.DataFrame([{"localiser": k, "episodes": n, "success_rate": v, "spl": 0.9 * v, "estimate_error_m": d,
+                          "estimate_heading_deg": theta} for k, v in rates.items()]).set_index("localiser")
 
 
 def test_the_chain_verdicts_follow_the_drive_table():
@@ -197,3 +197,10 @@ def test_the_goal_sentence_says_by_how_much_a_goal_is_missed():
     assert "**met**" in met
     few = chain.goal_sentence(_summary({cams[0]: 1.0}, n=10), cams)
     assert "**missed**" in few and "10 start–goal pairs" in few
+    # the error while driving is half the goal: position and heading
+    turned = chain.goal_sentence(_summary({cams[0]: 0.95}, theta=4.5), cams)
+    assert "**missed**" in turned and "short by 1.5° of heading error" in turned
+    off = chain.goal_sentence(_summary({cams[0]: 0.95}, d=0.25), cams)
+    assert "**missed**" in off and "short by 0.150 m of position error" in off
+    unmeasured = chain.goal_sentence(_summary({cams[0]: 0.95}, theta=float("nan")), cams)
+    assert "**missed**" in unmeasured and "a heading error (none measured)" in unmeasured

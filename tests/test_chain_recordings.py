@@ -181,6 +181,16 @@ def test_chapter_3_3_runs_the_chain_on_a_users_videos_mesh_and_bags(tmp_path):
     text = "".join(o.get("text", "") + o.get("data", {}).get("text/html", "") + o.get("data", {}).get("text/plain", "")
                    for c in executed.cells if c.cell_type == "code" for o in c.outputs)
     assert "no closed-loop drives" in text and "the floor map from your mesh" in text
+    # the rendered walks carry their camera height: the labels are metric, and the robot's
+    # views were rendered from the mesh through the camera COLMAP estimated
+    assert yours.metres and "no robot-height views" not in text
+    from geoloss.scenes.capture import capture_camera
+
+    estimated, true = realrobot.sfm_camera(run.sfm_dir), capture_camera(myroom._capture_of(run.walks))
+    assert (estimated.width, estimated.height) == (true.width, true.height)
+    # bundle adjustment refines the focal length from COLMAP's prior (1.2 × the larger side);
+    # 10 %: the fit of a 45-frame capture (a few percent here) with room to spare
+    assert estimated.fx == pytest.approx(true.fx, rel=0.1)
     for name in ("retrieval + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)",
                  "AMCL (reconstructed map)"):
         assert name in text, name

@@ -233,6 +233,33 @@ def test_a_localiser_without_a_belief_yet_is_waited_for_not_taken_as_arrived():
     assert not hurried.success and hurried.driven_m == 0.0
 
 
+def test_the_error_while_driving_is_measured_in_heading_as_in_position():
+    from geoloss.navigation.navigate import episodes_table, heading_error_deg, navigate
+
+    robot_map, plan_map = _empty_room()
+
+    class Turned:  # the true position, the heading 5° off (wrapped through ±180° at the start)
+        name = "turned"
+
+        def reset(self, start):
+            pass
+
+        def update(self, odometry, frame, truth):
+            return np.asarray(truth, float) + [0.0, 0.0, math.radians(5.0)]
+
+    start, goal = np.array([1.5, 1.5, math.pi - 0.01]), np.array([4.5, 4.5])
+    drive = navigate(Turned(), Blind(), robot_map, plan_map, start, goal)
+    # between frames the belief moves with the noisy odometry: a drift of a fraction of a degree
+    assert drive.estimate_heading_deg == pytest.approx(5.0, abs=1.0)
+    assert drive.estimate_error_m < 0.05
+    row = episodes_table([drive]).loc["turned"]
+    assert row.estimate_heading_deg == pytest.approx(drive.estimate_heading_deg)
+    # 179° and −179° are 2° apart, and a step without a belief has no error
+    errors = heading_error_deg(np.array([[0, 0, math.radians(179)], [0, 0, 0]]),
+                               np.array([[0, 0, math.radians(-179)], [np.nan] * 3]))
+    assert errors[0] == pytest.approx(2.0) and np.isnan(errors[1])
+
+
 def test_structure_and_refined_fixes_localise_only_every_nth_frame():
     from geoloss.geometry import yaw_pitch_quat
     from geoloss.navigation.fusion import RefinedFixes, StructureFixes

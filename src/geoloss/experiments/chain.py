@@ -475,20 +475,26 @@ def chain_verdicts(summary: pd.DataFrame, map_iou: float, video_s: float, camera
 
 
 def goal_sentence(summary: pd.DataFrame, camera_localisers: list[str], success: float = 0.9, spl: float = 0.8,
-                  min_pairs: int = 20) -> str:
+                  min_pairs: int = 20, max_error_m: float = 0.10, max_heading_deg: float = 3.0) -> str:
     """Issue 23's goal for a camera-only localiser (≥ ``success`` of the goals and SPL ≥ ``spl``
-    over ≥ ``min_pairs`` start–goal pairs) against the best camera localiser of the table: met,
-    or missed and by how much, as a sentence."""
+    over ≥ ``min_pairs`` start–goal pairs, its error while driving — the table's median over the
+    drives — ≤ ``max_error_m`` m and ≤ ``max_heading_deg`` degrees) against the best camera
+    localiser of the table (by success, then SPL): met, or missed and by how much, as a sentence."""
     cams = [c for c in camera_localisers if c in summary.index]
     if not cams:
         return "No camera localiser ran."
     top = max(cams, key=lambda c: (summary.success_rate[c], summary.spl[c]))
     r, n = summary.loc[top], int(summary.loc[top, "episodes"])
-    met = r.success_rate >= success and r.spl >= spl and n >= min_pairs
+    d, theta = float(r.estimate_error_m), float(r.get("estimate_heading_deg", np.nan))
     gaps = [f"{100 * (success - r.success_rate):.0f} points of success"] if r.success_rate < success else []
     gaps += [f"{spl - r.spl:.2f} of SPL"] if r.spl < spl else []
     gaps += [f"{min_pairs - n} start–goal pairs"] if n < min_pairs else []
+    gaps += [f"{d - max_error_m:.3f} m of position error" if np.isfinite(d) else "a position error (none measured)"
+             ] if not d <= max_error_m else []
+    gaps += [f"{theta - max_heading_deg:.1f}° of heading error" if np.isfinite(theta) else "a heading error (none measured)"
+             ] if not theta <= max_heading_deg else []
     return (f"The goal for a localiser built from the capture alone — at least {100 * success:.0f} % of the goals and "
-            f"SPL {spl:g} over {min_pairs} or more start–goal pairs — is **{'met' if met else 'missed'}** by its best, "
-            f"{top} ({100 * r.success_rate:.0f} %, SPL {r.spl:.2f}, {n} pairs)"
-            + ("." if met else f", short by {' and '.join(gaps)}."))
+            f"SPL {spl:g} over {min_pairs} or more start–goal pairs, with a median error while driving of at most "
+            f"{max_error_m:g} m and {max_heading_deg:g}° — is **{'missed' if gaps else 'met'}** by its best, "
+            f"{top} ({100 * r.success_rate:.0f} %, SPL {r.spl:.2f}, {n} pairs; while driving {d:.3f} m, {theta:.1f}°)"
+            + (f", short by {' and '.join(gaps)}." if gaps else "."))

@@ -17,7 +17,7 @@ from geoloss.experiments.chain import Fleet
 from geoloss.navigation.floormap import FloorMap
 
 __all__ = ["RobotCamera", "UserCapture", "bag_files", "read_room_mesh", "recorded_traces", "recording_camera",
-           "recordings_table", "sfm_points_map", "user_capture"]
+           "recordings_table", "sfm_camera", "sfm_points_map", "user_capture", "with_robot_views"]
 
 
 #: the localisers that need the simulator's true scene (ground truth) or its laser model
@@ -28,12 +28,14 @@ _REFERENCES = ("ground truth", "AMCL (reconstructed map)")
 class UserCapture:
     """Your capture reconstructed: the training set (7Scenes layout, floor y = 0, y up, metres
     when the camera height was given), the SfM run's folder and the Sim(3) that moved its model
-    into the training set's frame (``export.json``), and the SfM statistics."""
+    into the training set's frame (``export.json``), the SfM statistics, and whether the labels
+    are in metres (a camera height was given, or the walks are rendered ones with their own)."""
 
     dataset: Path
     sfm_dir: Path
     sim: Any
     stats: pd.DataFrame
+    metres: bool = False
 
 
 def user_capture(videos: list[str], camera_height: float | None = None, every: int = 1,
@@ -50,7 +52,8 @@ def user_capture(videos: list[str], camera_height: float | None = None, every: i
     dataset = myroom.training_set(run, camera_height=camera_height)
     sim = json.loads((dataset / "export.json").read_text()).get("sim3")
     sim = None if sim is None else Sim3(float(sim["s"]), np.asarray(sim["R"], float), np.asarray(sim["t"], float))
-    return UserCapture(dataset, run.sfm_dir, sim, run.stats_table())
+    metres = camera_height is not None or myroom._capture_of(run.walks) is not None
+    return UserCapture(dataset, run.sfm_dir, sim, run.stats_table(), metres)
 
 
 def read_room_mesh(path: str | Path, sim: Any = None) -> Any:
@@ -95,6 +98,46 @@ def sfm_points_map(capture: UserCapture, resolution: float = 0.05) -> FloorMap:
         xyz = capture.sim.apply_points(xyz)
     walked = read_dataset(capture.dataset)[["px", "pz"]].to_numpy(float)
     return FloorMap.from_points(xyz, free=walked, resolution=resolution, band=(0.05, 1.0), free_radius=0.3)
+
+
+def sfm_camera(sfm_dir: str | Path) -> Any:
+    """Your frames' camera as COLMAP estimated it (the largest model's camera: one a capture,
+    :func:`~geoloss.photogrammetry.sfm.run_sfm` shares it across the frames) as a pinhole
+    :class:`~geoloss.scenes.cameras.Camera` (OpenCV pixel centres: COLMAP's principal point
+    − 0.5 px). Its lens distortion is dropped: views rendered through it are undistorted, a
+    phone's frames barely distorted — a pixel or two at the edges."""
+    from geoloss.errors import SfmError
+    from geoloss.photogrammetry.sfm import load_model
+    from geoloss.scenes.cameras import Camera
+
+    cameras = list(load_model(sfm_dir).cameras.values())
+    if not cameras:
+        raise SfmError("the model has no camera", path=Path(sfm_dir), stage="model")
+    c = cameras[0]
+    return Camera("your camera (COLMAP)", int(c.width), int(c.height), float(c.focal_length_x),
+                  float(c.focal_length_y), float(c.principal_point_x) - 0.5, float(c.principal_point_y) - 0.5)
+
+
+def with_robot_views(capture: UserCapture, mesh_file: str | Path | None, mesh: Any, mapped: FloorMap, n: int,
+                     robot_camera_height: float | None = None, seed: int = 0) -> Path:
+    """Your training set plus ``n`` views rendered from your mesh at the robot camera's height
+    (``robot_camera_height`` m, default the TurtleBot's) through your frames' camera
+    (:func:`sfm_camera`), as chapter 3.3 adds them to the lab's
+    (:func:`~geoloss.experiments.chain.with_robot_views`, cached by the mesh file's bytes).
+    Without a mesh, or with labels in model units (no camera height given: a height in metres
+    means nothing there), your training set as it is, and the reason printed."""
+    from geoloss.cache import file_fingerprint
+    from geoloss.experiments.chain import with_robot_views as add_views
+
+    if n <= 0:
+        return capture.dataset
+    missing = [what for what, gone in (("a mesh (-p mesh_file)", mesh is None or mesh_file is None),
+                                       ("labels in metres (-p camera_height)", not capture.metres)) if gone]
+    if missing:
+        print(f"no robot-height views: they need {' and '.join(missing)}")
+        return capture.dataset
+    return add_views(capture.dataset, mesh, mapped, sfm_camera(capture.sfm_dir), n,
+                     scan_key={"mesh_file": file_fingerprint(mesh_file)}, height=robot_camera_height, seed=seed)
 
 
 @dataclass(frozen=True)

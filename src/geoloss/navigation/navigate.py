@@ -27,9 +27,10 @@ from geoloss.navigation.robot import (
     PathFollower,
     Robot,
     _compose,
+    wrap,
 )
 
-__all__ = ["Episode", "episodes_table", "navigate", "nearest_free", "random_tasks", "shortest_length"]
+__all__ = ["Episode", "episodes_table", "heading_error_deg", "navigate", "nearest_free", "random_tasks", "shortest_length"]
 
 
 @dataclass
@@ -48,6 +49,7 @@ class Episode:
     collisions: int
     estimate_error_m: float
     replans: int
+    estimate_heading_deg: float = float("nan")
     t: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     truth: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
     estimate: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
@@ -57,7 +59,7 @@ class Episode:
                 "shortest_m": self.shortest_m, "driven_m": self.driven_m,
                 "final_error_m": self.final_error_m, "time_s": self.time_s,
                 "collisions": self.collisions, "estimate_error_m": self.estimate_error_m,
-                "replans": self.replans}
+                "estimate_heading_deg": self.estimate_heading_deg, "replans": self.replans}
 
 
 def nearest_free(floor: FloorMap, xz: np.ndarray) -> np.ndarray:
@@ -166,7 +168,14 @@ def navigate(localiser, kinect, robot_map: FloorMap, plan_map: FloorMap, start: 
                    float(success) * shortest / max(driven, shortest, 1e-9), shortest, driven,
                    final_error, t, robot.collisions,
                    _mean_finite(np.linalg.norm(truth[:, :2] - belief_a[:, :2], axis=1)),
-                   max(replans - 1, 0), np.array(trace_t), truth, belief_a)
+                   max(replans - 1, 0), estimate_heading_deg=_mean_finite(heading_error_deg(truth, belief_a)),
+                   t=np.array(trace_t), truth=truth, estimate=belief_a)
+
+
+def heading_error_deg(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """Per step, the believed heading's error |wrap(h − ĥ)| (degrees, 0–180) of N×3 (x, z, h)
+    traces; NaN where there is no belief."""
+    return np.degrees(np.abs(wrap(np.asarray(truth, float)[:, 2] - np.asarray(estimate, float)[:, 2])))
 
 
 def _mean_finite(x: np.ndarray) -> float:
@@ -176,9 +185,12 @@ def _mean_finite(x: np.ndarray) -> float:
 
 
 def episodes_table(episodes: list[Episode]) -> pd.DataFrame:
-    """Per localiser: episodes, success rate, SPL, final error, time, collisions (means)."""
+    """Per localiser: episodes, success rate, SPL (means), final error (median, m), the error
+    while driving — each drive's mean over its steps, the median over the drives — in position
+    (m) and heading (degrees), time (mean, s), collisions (sum), replans (mean)."""
     df = pd.DataFrame([e.row() for e in episodes])
     return (df.groupby("localiser", sort=False)
               .agg(episodes=("success", "size"), success_rate=("success", "mean"), spl=("spl", "mean"),
                    final_error_m=("final_error_m", "median"), estimate_error_m=("estimate_error_m", "median"),
+                   estimate_heading_deg=("estimate_heading_deg", "median"),
                    time_s=("time_s", "mean"), collisions=("collisions", "sum"), replans=("replans", "mean")))
