@@ -191,6 +191,8 @@ class Renderer:
         """This renderer with another ``seed`` (the one thing a seed changes: the sensor noise),
         sharing the geometry, the texture and the ray-casting scene: the frames of
         ``Renderer(scene, camera, options, seed=seed)`` without building it again."""
+        if int(seed) == self.seed:
+            return self
         _ = self._rc  # built once, shared by the copies
         other = copy.copy(self)
         other.seed = int(seed)
@@ -821,12 +823,11 @@ def _keep_heap() -> None:
         pass
 
 
-def _init_worker(renderer: Renderer, sink: Callable[[Frame], object] | None) -> None:
+def _init_worker(renderer: Renderer) -> None:
     # one ray-casting thread per process: the pool provides the parallelism
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _keep_heap()
     _WORKER["renderer"] = renderer
-    _WORKER["sink"] = sink
 
 
 def _work_seeded(job: tuple) -> object:
@@ -836,13 +837,6 @@ def _work_seeded(job: tuple) -> object:
     if seed not in renderers:
         renderers[seed] = _WORKER["renderer"].reseeded(seed)
     frame = renderers[seed].render(p, q, index, p_open, q_open)
-    return frame if sink is None else sink(frame)
-
-
-def _work(job: tuple) -> object:
-    index, p, q, p_open, q_open = job
-    frame = _WORKER["renderer"].render(p, q, index, p_open, q_open)
-    sink = _WORKER["sink"]
     return frame if sink is None else sink(frame)
 
 
@@ -856,25 +850,9 @@ def render_frames(scene: Scene, camera: Camera, poses: Iterable[tuple], *,
     writer, so that PNG encoding runs in parallel too) and the iterator yields what it returns;
     otherwise it yields :class:`Frame` objects. Output does not depend on ``workers``.
     """
-    options = options or RenderOptions()
-    jobs = list(poses)
-    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
-    if workers <= 1 or len(jobs) <= 1:
-        renderer = Renderer(scene, camera, options, seed=seed)
-        for index, p, q, p_open, q_open in jobs:
-            frame = renderer.render(p, q, index, p_open, q_open)
-            yield frame if sink is None else sink(frame)
-        return
-    what = f"rendering {scene.name} on {workers} processes"
-    require_main_guard(what)
-    ctx = mp.get_context("spawn")  # open3d's thread pools do not survive fork
-    template = Renderer(scene, camera, options, seed=seed, threads=1)  # pickled without open3d
-    try:
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(template, sink)) as pool:
-            yield from pool.map(_work, jobs, chunksize=chunksize)
-    except BrokenProcessPool:
-        raise WorkersDied(what) from None
+    # one sequence of :func:`render_sequences`: one pool path for every render
+    yield from render_sequences(scene, camera, [(seed, poses, sink)], options=options, workers=workers,
+                                chunksize=chunksize)
 
 
 def render_sequences(scene: Scene, camera: Camera,
@@ -908,7 +886,7 @@ def render_sequences(scene: Scene, camera: Camera,
     template = Renderer(scene, camera, options, seed=jobs[0][0], threads=1)  # pickled without open3d
     try:
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(template, None)) as pool:
+                                 initargs=(template,)) as pool:
             yield from pool.map(_work_seeded, jobs, chunksize=chunksize)
     except BrokenProcessPool:
         raise WorkersDied(what) from None
