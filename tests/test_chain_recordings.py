@@ -1,6 +1,7 @@
 """Chapter 3.3 on a user's room and robot: a mesh of the room read into the labels' frame, the
 robot's bags found and read through their camera, every localiser run open loop on them — and
-the chapter executed on a folder of bags (``-p recordings``)."""
+the chapter executed on your videos, mesh and a folder of bags (``-p videos``, ``-p mesh_file``,
+``-p recordings``)."""
 
 from __future__ import annotations
 
@@ -95,32 +96,6 @@ def test_the_recordings_table_reads_each_trace_from_its_first_estimate():
     assert np.isnan(table.loc[("drive", "no truth"), "median error m"])
 
 
-@pytest.mark.notebooks
-def test_chapter_3_3_runs_open_loop_on_a_folder_of_robot_bags(tmp_path):
-    """``-p recordings FOLDER``: every camera localiser and AMCL on each bag (here one drive
-    through the lab, rendered and written as a ROS 1 bag as a TurtleBot's would be), a table
-    per bag and localiser — the chapter's closed loop still runs in the simulator."""
-    from geoloss import book
-    from geoloss.experiments import navigation as nav
-
-    maps = nav.floor_maps("uwa_lab_rich", seed=0)
-    paths = nav.simple_paths(maps["robot"], fps=3.0)
-    bags = nav.record_drives("uwa_lab_rich", nav.drives({"e": paths["e"]}), camera_scale=0.25)
-    folder = tmp_path / "bags"
-    folder.mkdir()
-    shutil.copy2(bags["e"], folder / "line.bag")
-    layout = _book_copy(tmp_path)
-    rows = book.execute_notebooks("smoke", ["3.3-video-to-robot"], layout=layout, progress=False,
-                                  overrides={"recordings": str(folder)})
-    assert rows[0]["status"] == "executed", rows[0].get("error")
-    executed = nbformat.read(layout.chapters / "3.3-video-to-robot.ipynb", as_version=4)
-    cell = next(c for c in executed.cells if c.cell_type == "code" and "realrobot.recorded_traces" in c.source)
-    html = "".join(o.get("data", {}).get("text/html", "") for o in cell.outputs)
-    for name in ("line", "AMCL (reconstructed map)", "network + odometry (particle filter)",
-                 "retrieval + refinement + odometry (particle filter)", "median error m"):
-        assert name in html, name
-
-
 def _book_copy(tmp_path: Path):
     from geoloss import book
 
@@ -191,6 +166,12 @@ def test_chapter_3_3_runs_the_chain_on_a_users_videos_mesh_and_bags(tmp_path):
     # bundle adjustment refines the focal length from COLMAP's prior (1.2 × the larger side);
     # 10 %: the fit of a 45-frame capture (a few percent here) with room to spare
     assert estimated.fx == pytest.approx(true.fx, rel=0.1)
-    for name in ("retrieval + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)",
-                 "AMCL (reconstructed map)"):
-        assert name in text, name
+    # every localiser and AMCL on the bag, a table per bag and localiser with the error columns
+    # of a bag with ground truth (one chapter run for the recordings of the lab's localisers
+    # too: the cell is the same, and the lab's fleet drives in the smoke chapter)
+    cell = next(c for c in executed.cells if c.cell_type == "code" and "realrobot.recorded_traces" in c.source)
+    html = "".join(o.get("data", {}).get("text/html", "") for o in cell.outputs)
+    for name in ("line", "AMCL (reconstructed map)", "network + odometry (particle filter)",
+                 "retrieval + refinement + odometry (particle filter)", "SIFT + PnP + odometry (particle filter)",
+                 "median error m"):
+        assert name in html, name
