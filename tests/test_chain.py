@@ -85,6 +85,24 @@ def test_drives_split_over_two_processes_give_the_episodes_of_one(lab):
         chain.drive(fleet, fleet.kinect(), None, pairs, progress=False)
 
 
+def test_a_fleets_robot_drives_in_the_captured_room_whatever_the_drives_seed(lab):
+    """Chapter 3.3's ``seed`` draws the drives (pairs, sensor noise, particles), not another room:
+    the capture and the scan film the lab at layout 0, so the robot must drive there. (At seed 1
+    the robot once drove in the lab built at layout 1 — other textures than its reconstruction
+    shows — and retrieval + refinement never accepted a fix: 0 % of 20 goals.)"""
+    from geoloss.navigation.simulate import Kinect
+    from geoloss.scenes import build_scene
+
+    truth, _, _ = lab
+    maps = chain.robot_maps(truth, truth)
+    (start, _), = chain.tasks(maps, 1, seed=0)
+    seen = chain.Fleet(("ground truth",), "uwa_lab_rich", seed=1, maps=maps).kinect().view(start).rgb
+    captured = Kinect(build_scene("uwa_lab_rich", 0), scale=0.25, seed=1).view(start).rgb
+    other_room = Kinect(build_scene("uwa_lab_rich", 1), scale=0.25, seed=1).view(start).rgb
+    np.testing.assert_array_equal(seen, captured)
+    assert np.abs(seen.astype(int) - other_room).mean() > 5  # the layouts differ: the test could fail
+
+
 def test_a_localiser_driving_every_second_pair_drives_those_pairs_as_with_every_pair(lab):
     """``every`` (chapter 3.3 at book: the localisers the goal is not judged by drive every
     second pair) keeps each drive what it is with every pair — the same pair, frame block and

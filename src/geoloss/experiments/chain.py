@@ -291,10 +291,12 @@ def _named(localiser: Any, name: str) -> Any:
 class Fleet:
     """The localisers of :func:`localisers` named ``names`` and the robot's Kinect, as the plain,
     picklable inputs that build them — what :func:`drive` needs to drive in other processes (a
-    built localiser holds open3d and pycolmap objects that cannot travel). ``scene``,
-    ``seed``: the true scene the robot drives in and the seed of its layout and its sensor
-    noise; ``kinect_scale``: the Kinect's 640×480 × this; ``checkpoint``: the network's (None
-    when no named localiser needs it); the rest as :func:`localisers`' arguments."""
+    built localiser holds open3d and pycolmap objects that cannot travel). ``scene``: the true
+    scene the robot drives in, built at ``layout`` (the suite's layout seed: the lab the capture
+    filmed and the scanner scanned, seed 0 in chapter 3.3); ``seed``: the Kinect's noise and the
+    filters' particles — a drive's seed, not another room; ``kinect_scale``: the Kinect's 640×480
+    × this; ``checkpoint``: the network's (None when no named localiser needs it); the rest as
+    :func:`localisers`' arguments."""
 
     names: tuple[str, ...]
     scene: str
@@ -309,13 +311,16 @@ class Fleet:
     fix_every: int = 5
     headings: int = 4
     retrieval_places: int = 60
+    layout: int = 0
 
     def kinect(self) -> Any:
-        """The robot's Kinect in the true scene."""
+        """The robot's Kinect in the true scene (at ``layout``; its noise drawn from ``seed``)."""
         from geoloss.navigation.simulate import Kinect
         from geoloss.scenes import build_scene
 
-        return Kinect(build_scene(self.scene, self.seed), scale=self.kinect_scale, seed=self.seed)
+        # the layout is the captured room's: a drive at another seed in another room would be
+        # localised against a reconstruction of a room it is not in (every camera fix rejected)
+        return Kinect(build_scene(self.scene, self.layout), scale=self.kinect_scale, seed=self.seed)
 
     def prepare(self) -> None:
         """Compute what the localisers share through the step cache (the rendered retrieval
